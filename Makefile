@@ -1,0 +1,34 @@
+# Two commands for a newcomer (see README):
+#   make setup   installs everything, builds the data products, runs the study
+#   make test    runs the test suite
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+JOBS   ?= 2
+OUT    ?= results
+
+.PHONY: setup install data study test lint clean
+
+setup: install data study
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+install: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+
+data: install
+	$(BIN)/telluric-rv data build --jobs $(JOBS)
+
+study: install
+	$(BIN)/telluric-rv simulate
+
+test: install
+	$(BIN)/python -m pytest
+
+lint: install
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,1 @@
+"""Pydantic v2 request/response models of the public HTTP API."""

@@ -1,0 +1,1 @@
+"""Typed HTTP client for the telluric-RV budget service."""

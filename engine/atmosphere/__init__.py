@@ -1,0 +1,1 @@
+"""Line-by-line telluric synthesis, site atmospheres and climatology."""

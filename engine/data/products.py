@@ -1,0 +1,279 @@
+"""Data products: what the engine builds from the raw sources, and how.
+
+A :class:`Product` names the sources it needs, where its file lives under
+``products/``, and a *builder*: a top-level function ``build(ctx)`` that reads the
+raw sources through ``ctx.data`` and writes exactly one file at ``ctx.output`` (a
+temporary path; the orchestrator renames it into place only when the builder
+returns).  Builders are pure functions of the sources and their parameters, so
+``--jobs N`` runs them in a process pool.
+
+Each built product gets a JSON sidecar ``<file>.json``: the sha256 of the file, the
+source pins it was built from, the engine version, the builder's parameters, and the
+metadata the builder returned.  A product is *built* when its sidecar matches the
+current pins and parameters; otherwise :func:`build_products` rebuilds it.
+
+Product groups (``--only``): ``tellurics``, ``stars``, ``sites``.  Each group's
+module exposes ``products() -> list[Product]``; :func:`all_products` collects them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import time
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from engine._version import __version__
+from engine.data.fetch import ensure_source, source_state
+from engine.data.layout import DataDir
+from engine.data.registry import SOURCES, Source
+from engine.data.store import atomic_path, read_json, sha256_file, write_json_atomic
+
+__all__ = [
+    "GROUPS",
+    "BuildContext",
+    "Product",
+    "ProductError",
+    "all_products",
+    "build_products",
+    "product_status",
+    "source_status",
+    "require_product",
+]
+
+GROUPS: dict[str, str] = {
+    "tellurics": "engine.atmosphere.products",
+    "stars": "engine.stars.products",
+    "sites": "engine.atmosphere.climate_products",
+}
+
+#: progress(product_id, fraction 0..1, message)
+Progress = Callable[[str, float, str], None]
+
+
+class ProductError(RuntimeError):
+    """A data product is missing, stale or failed to build; says how to fix it."""
+
+    def __init__(self, product_id: str, message: str) -> None:
+        super().__init__(f"data product {product_id!r}: {message}")
+        self.product_id = product_id
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """What a builder gets: the data directory, its output path, parameters, progress."""
+
+    data: DataDir
+    output: Path
+    params: Mapping[str, Any]
+    report: Callable[[float, str], None]
+
+
+@dataclass(frozen=True)
+class Product:
+    """One buildable data product.
+
+    Parameters
+    ----------
+    id : str
+        Unique id, e.g. ``"tellurics/kitt_peak/03"``; also the default file stem.
+    group : str
+        One of :data:`GROUPS`.
+    relpath : str
+        File path under ``products/``.
+    sources : tuple of str
+        Source ids (see :mod:`engine.data.registry`) the builder reads.
+    builder : callable
+        Top-level function ``builder(ctx: BuildContext) -> dict`` writing ``ctx.output``
+        and returning JSON-serialisable metadata for the sidecar.
+    params : dict
+        JSON-serialisable parameters; part of the staleness key.
+    description : str
+        One line for ``data status``.
+    limitations : str
+        What the product lacks (reported by ``data status``).
+    """
+
+    id: str
+    group: str
+    relpath: str
+    sources: tuple[str, ...]
+    builder: Callable[[BuildContext], Mapping[str, Any]]
+    params: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+    limitations: str = ""
+
+    def key(self) -> str:
+        """Staleness key: source pins, parameters and the builder's identity."""
+        blob = json.dumps(
+            {
+                "sources": {s: SOURCES[s].sha256 for s in self.sources},
+                "params": self.params,
+                "builder": f"{self.builder.__module__}.{self.builder.__qualname__}",
+            },
+            sort_keys=True,
+        )
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def all_products(only: Sequence[str] | None = None) -> list[Product]:
+    """Every registered product, optionally restricted to some groups."""
+    groups = list(only) if only else list(GROUPS)
+    unknown = [g for g in groups if g not in GROUPS]
+    if unknown:
+        raise ValueError(f"unknown product group(s) {unknown}; choose from {sorted(GROUPS)}")
+    out: list[Product] = []
+    for g in groups:
+        module = importlib.import_module(GROUPS[g])
+        out.extend(module.products())
+    return out
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_name(path.name + ".json")
+
+
+def product_status(product: Product, data: DataDir) -> dict[str, Any]:
+    """State of one product: ``built``, ``stale`` or ``missing``, with its sidecar."""
+    path = data.product(product.relpath)
+    side = _sidecar(path)
+    info: dict[str, Any] = {
+        "id": product.id,
+        "group": product.group,
+        "path": str(path),
+        "sources": list(product.sources),
+        "description": product.description,
+        "limitations": product.limitations,
+    }
+    if not (path.exists() and side.exists()):
+        return {**info, "state": "missing"}
+    meta = read_json(side)
+    state = "built" if meta.get("key") == product.key() else "stale"
+    return {
+        **info,
+        "state": state,
+        "sha256": meta.get("sha256"),
+        "size_bytes": path.stat().st_size,
+        "built_at": meta.get("built_at"),
+        "engine_version": meta.get("engine_version"),
+    }
+
+
+def source_status(source: Source, data: DataDir) -> dict[str, Any]:
+    """State of one pinned source, for ``data status``."""
+    return {
+        "id": source.id,
+        "distribution": source.requirement,
+        "filename": source.filename,
+        "sha256": source.sha256,
+        "size_bytes": source.size_bytes,
+        "state": source_state(source, data),
+        "description": source.description,
+        "citation": source.citation,
+        "limitations": source.limitations,
+    }
+
+
+def require_product(product: Product, data: DataDir) -> Path:
+    """Path of a built, current product, or :class:`ProductError` saying how to build it."""
+    st = product_status(product, data)
+    if st["state"] != "built":
+        raise ProductError(
+            product.id,
+            f"is {st['state']} in {data.root}; run `telluric-rv data build --only {product.group}`",
+        )
+    return data.product(product.relpath)
+
+
+def _run_builder(product: Product, data: DataDir, queue: Any | None) -> dict[str, Any]:
+    """Build one product (runs in a worker process when ``--jobs`` > 1)."""
+
+    def report(fraction: float, message: str) -> None:
+        if queue is not None:
+            queue.put((product.id, fraction, message))
+
+    for sid in product.sources:
+        ensure_source(SOURCES[sid], data, lambda f, m: report(0.0, m))
+    final = data.product(product.relpath)
+    t0 = time.perf_counter()
+    with atomic_path(final, suffix=final.suffix) as tmp:
+        ctx = BuildContext(data=data, output=tmp, params=dict(product.params), report=report)
+        meta = dict(product.builder(ctx) or {})
+        if not tmp.exists() or tmp.stat().st_size == 0:
+            raise ProductError(product.id, f"builder {product.builder.__qualname__} wrote no output")
+        digest = sha256_file(tmp)
+    write_json_atomic(
+        _sidecar(final),
+        {
+            "id": product.id,
+            "key": product.key(),
+            "sha256": digest,
+            "sources": {s: SOURCES[s].sha256 for s in product.sources},
+            "params": dict(product.params),
+            "engine_version": __version__,
+            "built_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "build_seconds": round(time.perf_counter() - t0, 3),
+            "meta": meta,
+        },
+    )
+    report(1.0, "built")
+    return {"id": product.id, "sha256": digest}
+
+
+def build_products(
+    products: Sequence[Product],
+    data: DataDir,
+    *,
+    jobs: int = 1,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> list[dict[str, Any]]:
+    """Build every product that is missing or stale; idempotent.
+
+    Sources are fetched first (serially: downloads are I/O-bound and share the
+    cache), then builders run, ``jobs`` at a time in worker processes.
+
+    Returns
+    -------
+    list of dict
+        ``{"id", "sha256"}`` for each product built in this call.
+    """
+    todo = [p for p in products if force or product_status(p, data)["state"] != "built"]
+    needed = sorted({s for p in todo for s in p.sources})
+    for sid in needed:
+        ensure_source(
+            SOURCES[sid], data, lambda f, m, sid=sid: progress and progress(f"source:{sid}", f, m)
+        )
+    if jobs <= 1:
+        queue = _DirectQueue(progress)
+        return [_run_builder(p, data, queue) for p in todo]
+    import multiprocessing as mp
+
+    built: list[dict[str, Any]] = []
+    with mp.Manager() as manager, ProcessPoolExecutor(max_workers=jobs) as pool:
+        q = manager.Queue()
+        pending: set[Future[dict[str, Any]]] = {pool.submit(_run_builder, p, data, q) for p in todo}
+        while pending:
+            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while not q.empty():
+                pid, frac, msg = q.get()
+                if progress:
+                    progress(pid, frac, msg)
+            built.extend(f.result() for f in done)
+    return built
+
+
+class _DirectQueue:
+    """A queue stand-in that forwards progress immediately (serial builds)."""
+
+    def __init__(self, progress: Progress | None) -> None:
+        self._progress = progress
+
+    def put(self, item: tuple[str, float, str]) -> None:
+        if self._progress:
+            self._progress(*item)

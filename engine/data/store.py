@@ -1,0 +1,82 @@
+"""Atomic, compressed array storage with a JSON sidecar of metadata.
+
+Writes go to a temporary file in the destination folder and are moved into place
+with :func:`os.replace`, so an interrupted write never leaves a half-written file.
+Arrays come back read-only: cached products are shared, never mutated.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "atomic_path",
+    "save_arrays",
+    "load_arrays",
+    "write_json_atomic",
+    "read_json",
+    "sha256_file",
+]
+
+
+@contextlib.contextmanager
+def atomic_path(final: Path, suffix: str = "") -> Iterator[Path]:
+    """Yield a temporary path next to ``final``; rename onto ``final`` on success."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix or ".tmp", dir=final.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, final)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def save_arrays(path: Path, arrays: Mapping[str, NDArray[Any]], meta: Mapping[str, Any]) -> None:
+    """Write ``arrays`` to a compressed ``.npz`` and ``meta`` into it as JSON, atomically."""
+    payload = {k: np.asarray(v) for k, v in arrays.items()}
+    payload["__meta__"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
+    with atomic_path(Path(path), suffix=".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **payload)
+
+
+def load_arrays(path: Path) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
+    """Read a file written by :func:`save_arrays`; arrays are read-only."""
+    with np.load(Path(path), allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files if k != "__meta__"}
+        meta = json.loads(bytes(npz["__meta__"]).decode()) if "__meta__" in npz.files else {}
+    for a in arrays.values():
+        a.setflags(write=False)
+    return arrays, meta
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    with atomic_path(Path(path), suffix=".json") as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
+
+
+def read_json(path: Path) -> Any:
+    return json.loads(Path(path).read_text())
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()

@@ -1,0 +1,1 @@
+"""Simulation: nights, observations, RV extraction, budgets, result cache."""

@@ -1,0 +1,1 @@
+"""Stellar spectra: synthesis, PHOENIX, user files; normalisation and broadening."""

@@ -1,0 +1,4 @@
+"""The application layer: HTTP service (FastAPI) and the ``telluric-rv`` CLI.
+
+Importing this package imports nothing heavy; ``service.app`` builds the web app.
+"""
