@@ -15,4 +15,4 @@ N_A: float = float(_c.N_A.to_value("1/mol"))  # 1/mol
 C2_CM_K: float = 1.4387768775039338  # cm K, second radiation constant h c / k_B
 LOSCHMIDT_CM3: float = 2.6867811e19  # cm^-3 at 273.15 K, 101325 Pa
 
-__all__ = ["C_M_S", "C_KM_S", "K_B", "H_PLANCK", "AMU_KG", "N_A", "C2_CM_K", "LOSCHMIDT_CM3"]
+__all__ = ["AMU_KG", "C2_CM_K", "C_KM_S", "C_M_S", "H_PLANCK", "K_B", "LOSCHMIDT_CM3", "N_A"]

@@ -26,7 +26,7 @@ from engine.constants import C_KM_S
 
 NATIVE_STEP: float = 1e-6  # ln(lambda) per sample; 0.2998 km/s
 
-__all__ = ["LogGrid", "NATIVE_STEP", "GridError"]
+__all__ = ["NATIVE_STEP", "GridError", "LogGrid"]
 
 
 class GridError(ValueError):

@@ -28,11 +28,11 @@ from engine.data.store import read_json, sha256_file, write_json_atomic
 __all__ = [
     "ChecksumError",
     "FetchError",
-    "fetch_archive",
-    "extract_source",
     "ensure_source",
-    "source_state",
+    "extract_source",
+    "fetch_archive",
     "raw_member",
+    "source_state",
 ]
 
 Progress = Callable[[float, str], None]

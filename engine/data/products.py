@@ -42,8 +42,8 @@ __all__ = [
     "all_products",
     "build_products",
     "product_status",
-    "source_status",
     "require_product",
+    "source_status",
 ]
 
 GROUPS: dict[str, str] = {

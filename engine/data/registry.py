@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Source", "SOURCES", "get_source"]
+__all__ = ["SOURCES", "Source", "get_source"]
 
 
 @dataclass(frozen=True)

@@ -21,11 +21,11 @@ from numpy.typing import NDArray
 
 __all__ = [
     "atomic_path",
-    "save_arrays",
     "load_arrays",
-    "write_json_atomic",
     "read_json",
+    "save_arrays",
     "sha256_file",
+    "write_json_atomic",
 ]
 
 

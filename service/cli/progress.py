@@ -24,7 +24,7 @@ class ProgressBars:
                 bar_format="{desc:<28.28} {percentage:3.0f}%|{bar:24}| {elapsed} {postfix}",
             )
             self._bars[task] = bar
-        target = int(round(1000 * min(max(fraction, 0.0), 1.0)))
+        target = round(1000 * min(max(fraction, 0.0), 1.0))
         if target > bar.n:
             bar.update(target - bar.n)
         bar.set_postfix_str(message[:60], refresh=True)
