@@ -1,1 +1,61 @@
-"""Pydantic v2 request/response models of the public HTTP API."""
+"""Pydantic v2 request/response models of the public HTTP API (../shared/INTERFACE.md).
+
+Imports only pydantic: the typed client uses these models without the engine.
+"""
+
+from api_schemas._base import (
+    BandId,
+    InstrumentId,
+    JobState,
+    Method,
+    RangePresetId,
+    SiteId,
+    StarId,
+    StrictModel,
+)
+from api_schemas.budgets import (
+    BudgetRequest,
+    BudgetResponse,
+    Coverage,
+    MethodBudgetOut,
+    NightsModel,
+    Provenance,
+    RangeBudgetOut,
+    RangeSpec,
+)
+from api_schemas.jobs import JobOut
+from api_schemas.presets import MethodOut, SiteOut, StarOut, WavelengthRangeOut
+from api_schemas.problems import PROBLEM_MEDIA_TYPE, FieldError, Problem
+from api_schemas.simulations import NightRow, NightsOut, OrderRow, OrdersOut, SimulationOut
+
+__all__ = [
+    "PROBLEM_MEDIA_TYPE",
+    "BandId",
+    "BudgetRequest",
+    "BudgetResponse",
+    "Coverage",
+    "FieldError",
+    "InstrumentId",
+    "JobOut",
+    "JobState",
+    "Method",
+    "MethodBudgetOut",
+    "MethodOut",
+    "NightRow",
+    "NightsModel",
+    "NightsOut",
+    "OrderRow",
+    "OrdersOut",
+    "Problem",
+    "Provenance",
+    "RangeBudgetOut",
+    "RangePresetId",
+    "RangeSpec",
+    "SimulationOut",
+    "SiteId",
+    "SiteOut",
+    "StarId",
+    "StarOut",
+    "StrictModel",
+    "WavelengthRangeOut",
+]

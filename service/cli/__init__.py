@@ -15,6 +15,8 @@ from engine import __version__
 
 COMMAND_MODULES: tuple[str, ...] = (
     "service.cli.data_cmd",
+    "service.cli.simulate_cmd",
+    "service.cli.serve_cmd",
 )
 
 

@@ -1,0 +1,230 @@
+"""Request and response models of ``POST /v1/budgets``."""
+
+from __future__ import annotations
+
+from typing import Any, Self
+
+from pydantic import ConfigDict, Field, model_validator
+
+from api_schemas._base import Method, RangePresetId, SiteId, StarId, StrictModel
+
+__all__ = [
+    "BudgetRequest",
+    "BudgetResponse",
+    "Coverage",
+    "MethodBudgetOut",
+    "NightsModel",
+    "Provenance",
+    "RangeBudgetOut",
+    "RangeSpec",
+]
+
+#: hard bounds of the schema (the service may configure tighter compute limits)
+MAX_NIGHTS = 3660
+MAX_ORDERS = 2000
+MAX_RANGES = 256
+MIN_NM = 300.0
+MAX_NM = 5000.0
+
+
+class RangeSpec(StrictModel):
+    """One wavelength range of the budget: a preset (instrument or band) or explicit edges.
+
+    Give either ``preset`` or both ``min_nm`` and ``max_nm`` (vacuum nm); ``name``
+    labels the row (defaults to the preset id or ``"<min>-<max>"``).
+    """
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"preset": "NEID"},
+                {"preset": "J"},
+                {"min_nm": 1100.0, "max_nm": 1300.0, "name": "my_arm"},
+            ]
+        }
+    )
+
+    preset: RangePresetId | None = Field(
+        default=None, description="instrument or band preset id (GET /v1/instruments, /v1/bands)"
+    )
+    min_nm: float | None = Field(default=None, ge=MIN_NM, le=MAX_NM, description="lower edge, vacuum nm")
+    max_nm: float | None = Field(default=None, ge=MIN_NM, le=MAX_NM, description="upper edge, vacuum nm")
+    name: str | None = Field(
+        default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.+\-]+$", description="row label"
+    )
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> Self:
+        if self.preset is not None:
+            if self.min_nm is not None or self.max_nm is not None:
+                raise ValueError("give either preset or min_nm/max_nm, not both")
+            return self
+        if self.min_nm is None or self.max_nm is None:
+            raise ValueError("give a preset, or both min_nm and max_nm")
+        if not self.min_nm < self.max_nm:
+            raise ValueError(f"min_nm ({self.min_nm}) must be smaller than max_nm ({self.max_nm})")
+        return self
+
+    @property
+    def spec(self) -> str:
+        """The engine's range spec string: the preset id or ``"min-max"``."""
+        if self.preset is not None:
+            return str(self.preset.value)
+        return f"{self.min_nm:g}-{self.max_nm:g}"
+
+    @property
+    def label(self) -> str:
+        return self.name or self.spec
+
+
+class NightsModel(StrictModel):
+    """How the year of nights is drawn (METHOD.md, "Nights")."""
+
+    n_nights: int = Field(default=365, ge=3, le=MAX_NIGHTS, description="number of nightly observations")
+    bc_amplitude_km_s: float = Field(
+        default=10.7,
+        ge=0.0,
+        le=35.0,
+        description="barycentric-correction amplitude A of BC(d) = A sin(2 pi d / 365.25 - pi/2); "
+        "10.7 km/s is the studies' fiducial, 30 km/s their printed equation",
+    )
+    seed: int | None = Field(
+        default=None,
+        ge=0,
+        le=2**63 - 1,
+        description="seed of the airmass/PWV draws (engine default when omitted)",
+    )
+
+
+class Coverage(StrictModel):
+    """The simulated wavelength coverage, cut into orders of constant d(lambda)/lambda."""
+
+    min_nm: float = Field(default=350.0, ge=MIN_NM, le=MAX_NM, description="lower edge, vacuum nm")
+    max_nm: float = Field(default=2500.0, ge=MIN_NM, le=MAX_NM, description="upper edge, vacuum nm")
+    n_orders: int = Field(default=230, ge=1, le=MAX_ORDERS, description="number of orders")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if not self.min_nm < self.max_nm:
+            raise ValueError(f"min_nm ({self.min_nm}) must be smaller than max_nm ({self.max_nm})")
+        return self
+
+
+class BudgetRequest(StrictModel):
+    """A telluric RV error budget: one simulated year, reduced over wavelength ranges.
+
+    SNR values are **per detector pixel** (continuum); per resolution element is
+    ``sqrt(sampling_px_per_resel)`` times larger.
+    """
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "star": "M2V",
+                    "site": "kitt_peak",
+                    "mismatch_site": "maunakea",
+                    "resolving_power": 120000,
+                    "ranges": [{"preset": "NEID"}, {"preset": "J"}],
+                },
+                {
+                    "star": "G2V",
+                    "nights": {"n_nights": 100, "bc_amplitude_km_s": 30.0},
+                    "coverage": {"min_nm": 1000, "max_nm": 1400, "n_orders": 20},
+                    "ranges": [{"min_nm": 1100, "max_nm": 1300}],
+                    "methods": ["ccf_division", "forward_model"],
+                },
+            ]
+        }
+    )
+
+    star: StarId = Field(default=StarId.M2V, description="stellar preset (GET /v1/stars)")
+    site: SiteId = Field(default=SiteId.kitt_peak, description="true atmosphere's site (GET /v1/sites)")
+    mismatch_site: SiteId = Field(
+        default=SiteId.maunakea, description="site of the mismatched ('K-profile') telluric templates"
+    )
+    resolving_power: float = Field(
+        default=120_000.0, ge=1_000.0, le=300_000.0, description="R = lambda / FWHM of the Gaussian LSF"
+    )
+    sampling_px_per_resel: float = Field(
+        default=3.0, ge=1.0, le=10.0, description="detector pixels per resolution element (FWHM)"
+    )
+    nights: NightsModel = Field(default_factory=NightsModel)
+    coverage: Coverage = Field(default_factory=Coverage)
+    snr_photon: float = Field(
+        default=100.0, gt=0.0, le=1e6, description="SNR per pixel of the reported photon-limited precision"
+    )
+    snr_weights: float = Field(
+        default=400.0, gt=0.0, le=1e6, description="SNR per pixel of the photon term in the order weights"
+    )
+    methods: list[Method] | None = Field(
+        default=None, min_length=1, max_length=len(Method), description="methods to run (all when omitted)"
+    )
+    fit_microtellurics: bool = Field(
+        default=False, description="fit species shallower than microtelluric_depth too"
+    )
+    microtelluric_depth: float = Field(
+        default=0.01, gt=0.0, le=0.5, description="depth below which a species is micro-telluric"
+    )
+    injected_rv_m_s: float = Field(default=0.0, gt=-1e5, lt=1e5, description="injected stellar RV, m/s")
+    ranges: list[RangeSpec] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_RANGES,
+        description="wavelength ranges to report (default: every instrument and band preset inside "
+        "the coverage, else the whole coverage)",
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.methods is not None and len(set(self.methods)) != len(self.methods):
+            raise ValueError("methods must not repeat")
+        lo, hi = self.coverage.min_nm, self.coverage.max_nm
+        for i, r in enumerate(self.ranges or ()):
+            if r.min_nm is not None and r.max_nm is not None and (r.min_nm < lo or r.max_nm > hi):
+                raise ValueError(
+                    f"ranges[{i}] ({r.min_nm:g}-{r.max_nm:g} nm) lies outside the "
+                    f"simulated coverage {lo:g}-{hi:g} nm"
+                )
+        labels = [r.label for r in self.ranges or ()]
+        dup = sorted({x for x in labels if labels.count(x) > 1})
+        if dup:
+            raise ValueError(f"range names must be unique; repeated: {dup}")
+        return self
+
+    def method_ids(self) -> tuple[str, ...]:
+        """Requested methods in canonical order."""
+        chosen = set(self.methods) if self.methods is not None else set(Method)
+        return tuple(m.value for m in Method if m in chosen)
+
+
+class MethodBudgetOut(StrictModel):
+    """One method's budget over a range; ``null`` where the value is not finite."""
+
+    rms_m_s: float | None = Field(description="RMS over nights of the range's weighted nightly RV, m/s")
+    p95_range_m_s: float | None = Field(description="95th-percentile range of the nightly values, m/s")
+
+
+class RangeBudgetOut(StrictModel):
+    name: str
+    min_nm: float
+    max_nm: float
+    n_orders: int = Field(description="orders inside the range")
+    photon_limited_m_s: float | None = Field(description="photon-limited precision at snr_photon, m/s")
+    methods: dict[str, MethodBudgetOut]
+
+
+class Provenance(StrictModel):
+    model_config = ConfigDict(extra="allow")
+
+    engine_version: str
+    data: dict[str, Any] = Field(default_factory=dict, description="checksums of the data products used")
+
+
+class BudgetResponse(StrictModel):
+    """The budget object (INTERFACE.md); also what ``telluric-rv simulate --json`` prints."""
+
+    simulation_id: str
+    provenance: Provenance
+    ranges: list[RangeBudgetOut]
+    warnings: list[str] = Field(default_factory=list)

@@ -1,0 +1,186 @@
+"""Asynchronous client (httpx.AsyncClient); same methods as :class:`TelluricRVClient`, awaited."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Mapping
+from types import TracebackType
+from typing import Any
+
+import httpx
+
+from api_schemas import (
+    BudgetRequest,
+    BudgetResponse,
+    JobOut,
+    MethodOut,
+    NightsOut,
+    OrdersOut,
+    SimulationOut,
+    SiteOut,
+    StarOut,
+    WavelengthRangeOut,
+)
+from client._base import (
+    DEFAULT_URL,
+    Progress,
+    as_request,
+    check,
+    finished,
+    next_interval,
+    parse,
+    parse_budget_or_job,
+)
+from client._errors import JobTimeout
+
+__all__ = ["AsyncTelluricRVClient"]
+
+
+class AsyncTelluricRVClient:
+    """Typed asyncio client of the telluric-RV budget service.
+
+    Parameters
+    ----------
+    base_url : str
+        Service root, e.g. ``http://127.0.0.1:8000``.
+    timeout : float
+        Per-request timeout, s (following a job has its own ``timeout``).
+    http : httpx.Client, optional
+        A pre-configured async client (transport, auth, a FastAPI TestClient); not closed by us.
+
+    Examples
+    --------
+    >>> async with AsyncTelluricRVClient("http://127.0.0.1:8000") as c:   # doctest: +SKIP
+    ...     b = await c.budget(star="M2V", ranges=[{"preset": "NEID"}], progress=print)
+    ...     b.ranges[0].methods["ccf_division"].rms_m_s
+    """
+
+    def __init__(
+        self, base_url: str = DEFAULT_URL, *, timeout: float = 30.0, http: httpx.AsyncClient | None = None
+    ) -> None:
+        self._own = http is None
+        self._http = http if http is not None else httpx.AsyncClient(base_url=base_url, timeout=timeout)
+
+    async def aclose(self) -> None:
+        if self._own:
+            await self._http.aclose()
+
+    async def __aenter__(self) -> AsyncTelluricRVClient:
+        return self
+
+    async def __aexit__(
+        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.aclose()
+
+    # presets and probes
+    async def instruments(self) -> list[WavelengthRangeOut]:
+        return parse(await self._http.get("/v1/instruments"), list[WavelengthRangeOut])
+
+    async def bands(self) -> list[WavelengthRangeOut]:
+        return parse(await self._http.get("/v1/bands"), list[WavelengthRangeOut])
+
+    async def stars(self) -> list[StarOut]:
+        return parse(await self._http.get("/v1/stars"), list[StarOut])
+
+    async def sites(self) -> list[SiteOut]:
+        return parse(await self._http.get("/v1/sites"), list[SiteOut])
+
+    async def methods(self) -> list[MethodOut]:
+        return parse(await self._http.get("/v1/methods"), list[MethodOut])
+
+    async def healthz(self) -> dict[str, Any]:
+        return parse(await self._http.get("/healthz"), dict[str, Any])
+
+    async def ready(self) -> bool:
+        """True when ``/readyz`` answers 200 (data products built)."""
+        return await self._http.get("/readyz").status_code == 200
+
+    # budgets and jobs
+    async def submit_budget(
+        self, request: BudgetRequest | Mapping[str, Any] | None = None, **fields: Any
+    ) -> BudgetResponse | JobOut:
+        """POST the budget: the budget itself (cached) or the job computing it (202)."""
+        body = as_request(request, fields).model_dump(mode="json", exclude_unset=True)
+        return parse_budget_or_job(await self._http.post("/v1/budgets", json=body))
+
+    async def job(self, job_id: str) -> JobOut:
+        return parse(await self._http.get(f"/v1/jobs/{job_id}"), JobOut)
+
+    async def cancel(self, job_id: str) -> JobOut:
+        return parse(await self._http.delete(f"/v1/jobs/{job_id}"), JobOut)
+
+    async def job_result(self, job_id: str) -> BudgetResponse:
+        return parse(await self._http.get(f"/v1/jobs/{job_id}/result"), BudgetResponse)
+
+    async def wait(
+        self,
+        job_id: str,
+        *,
+        timeout: float = 3600.0,
+        poll_interval: float = 0.1,
+        max_interval: float = 2.0,
+        progress: Progress | None = None,
+    ) -> JobOut:
+        """Poll a job until done; raises :class:`~client.JobFailed` or :class:`~client.JobTimeout`."""
+        deadline = time.monotonic() + timeout
+        interval = poll_interval
+        while True:
+            job = await self.job(job_id)
+            if progress is not None:
+                progress(job.stage, job.progress, job.message)
+            if finished(job):
+                return job
+            if time.monotonic() + interval > deadline:
+                raise JobTimeout(job, timeout)
+            await asyncio.sleep(interval)
+            interval = next_interval(interval, max_interval)
+
+    async def budget(
+        self,
+        request: BudgetRequest | Mapping[str, Any] | None = None,
+        *,
+        timeout: float = 3600.0,
+        poll_interval: float = 0.1,
+        progress: Progress | None = None,
+        **fields: Any,
+    ) -> BudgetResponse:
+        """The budget, following a 202 job to completion (``progress(stage, fraction, message)``)."""
+        answer = await self.submit_budget(request, **fields)
+        if isinstance(answer, BudgetResponse):
+            if progress is not None:
+                progress("cached", 1.0, "served from cache")
+            return answer
+        await self.wait(answer.job_id, timeout=timeout, poll_interval=poll_interval, progress=progress)
+        return await self.job_result(answer.job_id)
+
+    # simulations
+    async def simulation(self, simulation_id: str) -> SimulationOut:
+        return parse(await self._http.get(f"/v1/simulations/{simulation_id}"), SimulationOut)
+
+    async def orders(self, simulation_id: str, *, snr: float = 100.0) -> OrdersOut:
+        return parse(
+            await self._http.get(f"/v1/simulations/{simulation_id}/orders", params={"snr": snr}), OrdersOut
+        )
+
+    async def nights(
+        self, simulation_id: str, *, range: str | None = None, order: int | None = None
+    ) -> NightsOut:
+        params = {k: v for k, v in {"range": range, "order": order}.items() if v is not None}
+        return parse(
+            await self._http.get(f"/v1/simulations/{simulation_id}/nights", params=params), NightsOut
+        )
+
+    async def table_csv(self, simulation_id: str, table: str, **params: Any) -> str:
+        """``orders`` or ``nights`` as CSV text."""
+        r = check(
+            await self._http.get(
+                f"/v1/simulations/{simulation_id}/{table}", params=params, headers={"Accept": "text/csv"}
+            )
+        )
+        return r.text
+
+    async def figure(self, simulation_id: str, name: str) -> bytes:
+        """PNG bytes of one per-simulation figure."""
+        return check(await self._http.get(f"/v1/simulations/{simulation_id}/figures/{name}.png")).content

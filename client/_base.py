@@ -1,0 +1,74 @@
+"""What the sync and async clients share: request building and response parsing."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any, TypeVar
+
+import httpx
+from pydantic import BaseModel, TypeAdapter
+
+from api_schemas import BudgetRequest, BudgetResponse, JobOut, Problem
+from client._errors import ApiError, JobFailed
+
+__all__ = ["DEFAULT_URL", "Progress", "as_request", "check", "parse", "parse_budget_or_job"]
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+
+#: progress(stage, fraction 0..1, message), as the engine's callbacks
+Progress = Callable[[str, float, str], None]
+
+M = TypeVar("M")
+
+
+def as_request(request: BudgetRequest | Mapping[str, Any] | None, fields: Mapping[str, Any]) -> BudgetRequest:
+    """A validated request from a model, a mapping and/or keyword fields (validated locally first)."""
+    base: dict[str, Any] = {}
+    if isinstance(request, BudgetRequest):
+        base = request.model_dump(exclude_unset=True)
+    elif request is not None:
+        base = dict(request)
+    return BudgetRequest.model_validate({**base, **fields})
+
+
+def check(response: httpx.Response) -> httpx.Response:
+    """Raise :class:`ApiError` (with the problem details) for an error status."""
+    if response.status_code < 400:
+        return response
+    try:
+        problem = Problem.model_validate(response.json())
+    except Exception:  # not problem+json (a proxy in between?): keep the text
+        problem = Problem(
+            title=response.reason_phrase or "HTTP error",
+            status=response.status_code,
+            detail=response.text[:500],
+        )
+    raise ApiError(response.status_code, problem)
+
+
+def parse(response: httpx.Response, model: type[M] | Any) -> M:
+    """Check ``response`` and validate its JSON as ``model`` (a model class or a type)."""
+    check(response)
+    if isinstance(model, type) and issubclass(model, BaseModel):
+        return model.model_validate_json(response.content)  # type: ignore[return-value]
+    return TypeAdapter(model).validate_json(response.content)  # type: ignore[no-any-return]
+
+
+def parse_budget_or_job(response: httpx.Response) -> BudgetResponse | JobOut:
+    """200 -> the budget; 202 -> the job computing it."""
+    check(response)
+    if response.status_code == 202:
+        return JobOut.model_validate_json(response.content)
+    return BudgetResponse.model_validate_json(response.content)
+
+
+def finished(job: JobOut) -> bool:
+    """True when the job is done; raises :class:`JobFailed` when it failed or was cancelled."""
+    if job.state.value in ("failed", "cancelled"):
+        raise JobFailed(job)
+    return job.state.value == "done"
+
+
+def next_interval(interval: float, cap: float) -> float:
+    """Polling back-off: x1.5 up to ``cap``."""
+    return min(cap, interval * 1.5)

@@ -1,0 +1,181 @@
+"""Synchronous client (httpx.Client)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from types import TracebackType
+from typing import Any
+
+import httpx
+
+from api_schemas import (
+    BudgetRequest,
+    BudgetResponse,
+    JobOut,
+    MethodOut,
+    NightsOut,
+    OrdersOut,
+    SimulationOut,
+    SiteOut,
+    StarOut,
+    WavelengthRangeOut,
+)
+from client._base import (
+    DEFAULT_URL,
+    Progress,
+    as_request,
+    check,
+    finished,
+    next_interval,
+    parse,
+    parse_budget_or_job,
+)
+from client._errors import JobTimeout
+
+__all__ = ["TelluricRVClient"]
+
+
+class TelluricRVClient:
+    """Typed client of the telluric-RV budget service.
+
+    Parameters
+    ----------
+    base_url : str
+        Service root, e.g. ``http://127.0.0.1:8000``.
+    timeout : float
+        Per-request timeout, s (following a job has its own ``timeout``).
+    http : httpx.Client, optional
+        A pre-configured client (transport, auth, a FastAPI TestClient); not closed by us.
+
+    Examples
+    --------
+    >>> with TelluricRVClient("http://127.0.0.1:8000") as c:          # doctest: +SKIP
+    ...     b = c.budget(star="M2V", ranges=[{"preset": "NEID"}], progress=print)
+    ...     b.ranges[0].methods["ccf_division"].rms_m_s
+    """
+
+    def __init__(
+        self, base_url: str = DEFAULT_URL, *, timeout: float = 30.0, http: httpx.Client | None = None
+    ) -> None:
+        self._own = http is None
+        self._http = http if http is not None else httpx.Client(base_url=base_url, timeout=timeout)
+
+    def close(self) -> None:
+        if self._own:
+            self._http.close()
+
+    def __enter__(self) -> TelluricRVClient:
+        return self
+
+    def __exit__(
+        self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    # presets and probes
+    def instruments(self) -> list[WavelengthRangeOut]:
+        return parse(self._http.get("/v1/instruments"), list[WavelengthRangeOut])
+
+    def bands(self) -> list[WavelengthRangeOut]:
+        return parse(self._http.get("/v1/bands"), list[WavelengthRangeOut])
+
+    def stars(self) -> list[StarOut]:
+        return parse(self._http.get("/v1/stars"), list[StarOut])
+
+    def sites(self) -> list[SiteOut]:
+        return parse(self._http.get("/v1/sites"), list[SiteOut])
+
+    def methods(self) -> list[MethodOut]:
+        return parse(self._http.get("/v1/methods"), list[MethodOut])
+
+    def healthz(self) -> dict[str, Any]:
+        return parse(self._http.get("/healthz"), dict[str, Any])
+
+    def ready(self) -> bool:
+        """True when ``/readyz`` answers 200 (data products built)."""
+        return self._http.get("/readyz").status_code == 200
+
+    # budgets and jobs
+    def submit_budget(
+        self, request: BudgetRequest | Mapping[str, Any] | None = None, **fields: Any
+    ) -> BudgetResponse | JobOut:
+        """POST the budget: the budget itself (cached) or the job computing it (202)."""
+        body = as_request(request, fields).model_dump(mode="json", exclude_unset=True)
+        return parse_budget_or_job(self._http.post("/v1/budgets", json=body))
+
+    def job(self, job_id: str) -> JobOut:
+        return parse(self._http.get(f"/v1/jobs/{job_id}"), JobOut)
+
+    def cancel(self, job_id: str) -> JobOut:
+        return parse(self._http.delete(f"/v1/jobs/{job_id}"), JobOut)
+
+    def job_result(self, job_id: str) -> BudgetResponse:
+        return parse(self._http.get(f"/v1/jobs/{job_id}/result"), BudgetResponse)
+
+    def wait(
+        self,
+        job_id: str,
+        *,
+        timeout: float = 3600.0,
+        poll_interval: float = 0.1,
+        max_interval: float = 2.0,
+        progress: Progress | None = None,
+    ) -> JobOut:
+        """Poll a job until done; raises :class:`~client.JobFailed` or :class:`~client.JobTimeout`."""
+        deadline = time.monotonic() + timeout
+        interval = poll_interval
+        while True:
+            job = self.job(job_id)
+            if progress is not None:
+                progress(job.stage, job.progress, job.message)
+            if finished(job):
+                return job
+            if time.monotonic() + interval > deadline:
+                raise JobTimeout(job, timeout)
+            time.sleep(interval)
+            interval = next_interval(interval, max_interval)
+
+    def budget(
+        self,
+        request: BudgetRequest | Mapping[str, Any] | None = None,
+        *,
+        timeout: float = 3600.0,
+        poll_interval: float = 0.1,
+        progress: Progress | None = None,
+        **fields: Any,
+    ) -> BudgetResponse:
+        """The budget, following a 202 job to completion (``progress(stage, fraction, message)``)."""
+        answer = self.submit_budget(request, **fields)
+        if isinstance(answer, BudgetResponse):
+            if progress is not None:
+                progress("cached", 1.0, "served from cache")
+            return answer
+        self.wait(answer.job_id, timeout=timeout, poll_interval=poll_interval, progress=progress)
+        return self.job_result(answer.job_id)
+
+    # simulations
+    def simulation(self, simulation_id: str) -> SimulationOut:
+        return parse(self._http.get(f"/v1/simulations/{simulation_id}"), SimulationOut)
+
+    def orders(self, simulation_id: str, *, snr: float = 100.0) -> OrdersOut:
+        return parse(
+            self._http.get(f"/v1/simulations/{simulation_id}/orders", params={"snr": snr}), OrdersOut
+        )
+
+    def nights(self, simulation_id: str, *, range: str | None = None, order: int | None = None) -> NightsOut:
+        params = {k: v for k, v in {"range": range, "order": order}.items() if v is not None}
+        return parse(self._http.get(f"/v1/simulations/{simulation_id}/nights", params=params), NightsOut)
+
+    def table_csv(self, simulation_id: str, table: str, **params: Any) -> str:
+        """``orders`` or ``nights`` as CSV text."""
+        r = check(
+            self._http.get(
+                f"/v1/simulations/{simulation_id}/{table}", params=params, headers={"Accept": "text/csv"}
+            )
+        )
+        return r.text
+
+    def figure(self, simulation_id: str, name: str) -> bytes:
+        """PNG bytes of one per-simulation figure."""
+        return check(self._http.get(f"/v1/simulations/{simulation_id}/figures/{name}.png")).content

@@ -1,0 +1,141 @@
+"""``telluric-rv simulate``: run (or reuse from cache) a simulation and print its budget.
+
+``--json`` prints exactly the object ``POST /v1/budgets`` answers: both go through
+:mod:`service.adapter` (request model -> engine config -> budget object).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from pydantic import ValidationError
+
+from api_schemas import BudgetRequest, BudgetResponse, RangeSpec
+from service.adapter import InvalidRequest, budget_response, plan_budget
+from service.cli.progress import ProgressBars
+from service.problems import field_errors
+from service.settings import get_data_dir
+
+__all__ = ["build_request", "cmd_simulate", "range_spec", "register"]
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("simulate", help="simulate a year of observations and print the RV error budget")
+    p.add_argument("--star", default="M2V", help="stellar preset (M2V, G2V)")
+    p.add_argument("--site", default="kitt_peak", help="site of the true atmosphere")
+    p.add_argument("--mismatch-site", default="maunakea", help="site of the mismatched telluric templates")
+    p.add_argument("--resolving-power", type=float, default=120_000.0, help="R = lambda/FWHM")
+    p.add_argument("--sampling", type=float, default=3.0, help="pixels per resolution element")
+    p.add_argument("--nights", type=int, default=365, help="number of nights")
+    p.add_argument("--bc-amplitude-km-s", type=float, default=10.7, help="barycentric amplitude A")
+    p.add_argument("--seed", type=int, default=None, help="seed of the nights model")
+    p.add_argument("--min-nm", type=float, default=350.0, help="coverage lower edge (nm)")
+    p.add_argument("--max-nm", type=float, default=2500.0, help="coverage upper edge (nm)")
+    p.add_argument("--n-orders", type=int, default=230, help="orders over the coverage")
+    p.add_argument(
+        "--method", action="append", dest="methods", help="method to run (repeatable; default all)"
+    )
+    p.add_argument("--snr-photon", type=float, default=100.0, help="SNR per pixel of the photon limit")
+    p.add_argument("--snr-weights", type=float, default=400.0, help="SNR per pixel in the order weights")
+    p.add_argument("--fit-microtellurics", action="store_true", help="fit micro-telluric species too")
+    p.add_argument(
+        "--range",
+        action="append",
+        dest="ranges",
+        metavar="INSTRUMENT_OR_BAND_OR_MIN-MAX",
+        help="range to report (repeatable; default every preset inside the coverage)",
+    )
+    p.add_argument("--json", action="store_true", help="print the budget object of POST /v1/budgets")
+    p.set_defaults(func=cmd_simulate)
+
+
+def range_spec(text: str) -> RangeSpec:
+    """``"NEID"``, ``"J"`` or ``"1100-1300"`` as a request range (engine's parser)."""
+    from engine.sim.presets import resolve_range
+
+    wr = resolve_range(text)
+    if wr.kind in ("instrument", "band"):
+        return RangeSpec.model_validate({"preset": wr.id})
+    return RangeSpec(min_nm=wr.min_nm, max_nm=wr.max_nm)
+
+
+def build_request(args: argparse.Namespace) -> BudgetRequest:
+    """The API request the command line describes (validated like an HTTP body)."""
+    body: dict[str, Any] = {
+        "star": args.star,
+        "site": args.site,
+        "mismatch_site": args.mismatch_site,
+        "resolving_power": args.resolving_power,
+        "sampling_px_per_resel": args.sampling,
+        "nights": {"n_nights": args.nights, "bc_amplitude_km_s": args.bc_amplitude_km_s, "seed": args.seed},
+        "coverage": {"min_nm": args.min_nm, "max_nm": args.max_nm, "n_orders": args.n_orders},
+        "snr_photon": args.snr_photon,
+        "snr_weights": args.snr_weights,
+        "fit_microtellurics": args.fit_microtellurics,
+    }
+    if args.methods:
+        body["methods"] = args.methods
+    if args.ranges:
+        body["ranges"] = [range_spec(r).model_dump(exclude_none=True) for r in args.ranges]
+    return BudgetRequest.model_validate(body)
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3g}"
+
+
+def print_table(budget: BudgetResponse, file: Any = None) -> None:
+    """The budget as a plain-text table (m/s): photon limit, then RMS / 95% range per method."""
+    out = file or sys.stdout
+    methods = list(budget.ranges[0].methods) if budget.ranges else []
+    head = f"{'range':<14} {'nm':>11} {'orders':>6} {'photon':>8}  " + "  ".join(f"{m:>24}" for m in methods)
+    print(
+        f"simulation {budget.simulation_id} (engine {budget.provenance.engine_version}); "
+        "RMS / 95% range, m/s",
+        file=out,
+    )
+    print(head, file=out)
+    for r in budget.ranges:
+        cells = "  ".join(
+            f"{_fmt(r.methods[m].rms_m_s) + ' / ' + _fmt(r.methods[m].p95_range_m_s):>24}" for m in methods
+        )
+        print(
+            f"{r.name:<14} {f'{r.min_nm:g}-{r.max_nm:g}':>11} {r.n_orders:>6} "
+            f"{_fmt(r.photon_limited_m_s):>8}  {cells}",
+            file=out,
+        )
+    for w in budget.warnings:
+        print(f"warning: {w}", file=out)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from engine.data import ProductError
+    from engine.sim import ResultCache, simulate
+
+    try:
+        request = build_request(args)
+        plan = plan_budget(request)
+    except ValidationError as exc:
+        for e in field_errors(exc.errors()):
+            print(f"error: {e['field']}: {e['message']}", file=sys.stderr)
+        return 2
+    except (InvalidRequest, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    data = get_data_dir()
+    bars = ProgressBars(disable=None)
+    try:
+        result = simulate(plan.config, data, cache=ResultCache(data.cache / "simulations"), progress=bars)
+    except ProductError as exc:
+        bars.close()
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    bars.close()
+    budget = budget_response(result, plan)
+    if args.json:
+        print(budget.model_dump_json(indent=2))
+    else:
+        print_table(budget)
+    return 0

@@ -1,0 +1,72 @@
+"""Service configuration: data directory, job database, workers and request/compute limits.
+
+Resolved from the environment only in :meth:`ServiceSettings.from_env` (the engine never
+reads the environment); tests build settings explicitly.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from service.settings import default_data_root
+
+__all__ = ["ENV_WORKERS", "Limits", "ServiceSettings"]
+
+ENV_WORKERS = "TELLURIC_RV_WORKERS"
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Request and compute limits; exceeding one answers 413/422 naming the limit.
+
+    The defaults admit the studies' fiducial (365 nights x 230 orders over 350-2500 nm,
+    every preset range) and keep one simulation to minutes of one core.
+    """
+
+    max_body_bytes: int = 64 * 1024
+    max_nights: int = 1000
+    max_orders: int = 500
+    max_night_orders: int = 1000 * 230  #: nights x orders of one simulation (compute bound)
+    max_ranges: int = 64
+    min_nm: float = 350.0  #: coverage of the data products
+    max_nm: float = 2500.0
+
+
+@dataclass(frozen=True)
+class ServiceSettings:
+    """Everything :func:`service.app.create_app` needs.
+
+    Parameters
+    ----------
+    data_root : Path
+        The data directory (``TELLURIC_RV_DATA``): products and the result cache.
+    job_db : Path, optional
+        SQLite job store; default ``<data_root>/cache/jobs.sqlite3``.
+    workers : int
+        Worker processes for simulations (CPU-bound; default 1 on this 2-core target).
+    limits : Limits
+        Request and compute limits.
+    ready_retry_after_s : int
+        ``Retry-After`` of 503 answers while data products are missing.
+    memory_results : int
+        Simulation results kept decoded in memory (fast cached budgets).
+    """
+
+    data_root: Path
+    job_db: Path | None = None
+    workers: int = 1
+    limits: Limits = field(default_factory=Limits)
+    ready_retry_after_s: int = 30
+    memory_results: int = 8
+
+    @property
+    def job_db_path(self) -> Path:
+        return self.job_db if self.job_db is not None else Path(self.data_root) / "cache" / "jobs.sqlite3"
+
+    @classmethod
+    def from_env(cls) -> ServiceSettings:
+        """``TELLURIC_RV_DATA`` (see :mod:`service.settings`) and ``TELLURIC_RV_WORKERS``."""
+        workers = int(os.environ.get(ENV_WORKERS, "1") or 1)
+        return cls(data_root=default_data_root(), workers=max(1, workers))

@@ -1,0 +1,42 @@
+"""Liveness and readiness probes."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+
+from engine import __version__
+from service.deps import StateDep
+from service.problems import ApiProblem
+from service.routers._common import problem_responses
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", summary="Liveness: the process answers")
+async def healthz() -> dict[str, str]:
+    """Always 200 while the process serves requests."""
+    return {"status": "ok", "engine_version": __version__}
+
+
+@router.get("/readyz", summary="Readiness: data products built", responses=problem_responses(503))
+def readyz(svc: StateDep) -> dict[str, Any]:
+    """200 when the data products a default simulation needs are built, else 503 + Retry-After."""
+    missing = svc.readiness.missing
+    if missing:
+        retry = svc.settings.ready_retry_after_s
+        raise ApiProblem(
+            503,
+            "not-ready",
+            "Data products missing",
+            f"{len(missing)} data product(s) not built; run `telluric-rv data build`",
+            headers={"Retry-After": str(retry)},
+            missing=missing,
+            retry_after_s=retry,
+        )
+    return {
+        "status": "ready",
+        "data_dir": str(svc.data.root),
+        "inputs": ("supplied by the inputs loader" if svc.inputs_loader is not None else "data products"),
+    }

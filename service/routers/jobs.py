@@ -1,0 +1,94 @@
+"""Jobs: follow, fetch the result of, and cancel budget computations."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+from fastapi.concurrency import run_in_threadpool
+
+from api_schemas import BudgetRequest, BudgetResponse, JobOut, Problem
+from service.adapter import plan_budget
+from service.deps import StateDep
+from service.jobs import JobRecord
+from service.problems import ApiProblem, not_found
+from service.routers._common import problem_responses
+from service.state import ServiceState
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+
+
+def job_out(svc: ServiceState, record: JobRecord) -> JobOut:
+    links = svc.job_links(record)
+    problem = Problem.model_validate(record.problem) if record.problem else None
+    return JobOut(
+        job_id=record.job_id,
+        state=record.state,
+        progress=record.progress,
+        stage=record.stage,
+        message=record.message,
+        simulation_id=record.sim_key,
+        created_at=record.created_at,
+        updated_at=record.updated_at,
+        problem=problem,
+        **links,
+    )
+
+
+def _record(svc: ServiceState, job_id: str) -> JobRecord:
+    record = svc.store.get(job_id)
+    if record is None:
+        raise not_found("job", job_id, "jobs are created by POST /v1/budgets")
+    return record
+
+
+@router.get("/{job_id}", summary="Job state and progress", responses=problem_responses(404))
+def get_job(job_id: str, svc: StateDep) -> JobOut:
+    """State (queued|running|done|failed|cancelled), progress 0..1 with its stage, links when done."""
+    return job_out(svc, _record(svc, job_id))
+
+
+@router.delete("/{job_id}", summary="Cancel a job", responses=problem_responses(404, 409))
+def cancel_job(job_id: str, svc: StateDep) -> JobOut:
+    """Cancel a queued or running job (its computation stops unless another job shares it)."""
+    record = _record(svc, job_id)
+    if record.state in ("done", "failed"):
+        raise ApiProblem(
+            409,
+            "job-finished",
+            "Job already finished",
+            f"job {job_id} is {record.state}; nothing to cancel",
+            state=record.state,
+        )
+    cancelled = svc.jobs.cancel(job_id)
+    assert cancelled is not None
+    return job_out(svc, cancelled)
+
+
+@router.get(
+    "/{job_id}/result",
+    summary="The budget a finished job computed",
+    response_model=BudgetResponse,
+    responses=problem_responses(404, 409),
+)
+async def job_result(job_id: str, svc: StateDep) -> Response:
+    """The budget object (as POST /v1/budgets answers) once the job is ``done``; 409 before."""
+    record = await run_in_threadpool(_record, svc, job_id)
+    if record.state != "done":
+        extra = {"job_problem": record.problem} if record.problem else {}
+        raise ApiProblem(
+            409,
+            "job-not-done",
+            "Job not done",
+            f"job {job_id} is {record.state}; poll /v1/jobs/{job_id} until done",
+            state=record.state,
+            **extra,
+        )
+    plan = plan_budget(BudgetRequest.model_validate(record.request), svc.limits)
+    body = await run_in_threadpool(svc.budget_bytes, record.sim_key, plan)
+    if body is None:
+        raise ApiProblem(
+            409,
+            "result-evicted",
+            "Result no longer cached",
+            f"the simulation {record.sim_key} left the cache; POST the budget again",
+        )
+    return Response(body, media_type="application/json")

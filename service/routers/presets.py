@@ -1,0 +1,100 @@
+"""Preset listings: instruments, bands, stars, sites, methods."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from fastapi import APIRouter
+
+from api_schemas import Method, MethodOut, SiteOut, StarOut, WavelengthRangeOut
+
+router = APIRouter(prefix="/v1", tags=["presets"])
+
+METHOD_INFO: dict[str, tuple[str, str, bool]] = {
+    Method.ccf_no_correction: (
+        "CCF, no correction",
+        "cross-correlate the observed order with the LSF-convolved stellar template; no telluric masking",
+        False,
+    ),
+    Method.ccf_division: (
+        "CCF + division (perfect)",
+        "divide by the true night's telluric spectrum convolved with the LSF, then CCF",
+        False,
+    ),
+    Method.ccf_division_mismatch: (
+        "CCF + division, K-profile",
+        "divide by the mismatched-site telluric spectrum (same airmass, PWV, BC), convolved, then CCF",
+        True,
+    ),
+    Method.forward_model: (
+        "Forward model, perfect knowledge",
+        "fit LSF * [S(v) x prod_s T_s^tau_s] with the true species templates (control: returns the "
+        "injected RV)",
+        False,
+    ),
+    Method.forward_model_mismatch: (
+        "Forward model, K-profile",
+        "the same fit with the mismatched-site templates; micro-tellurics optionally fitted",
+        True,
+    ),
+}
+
+
+def _ranges(presets: dict[str, Any]) -> list[WavelengthRangeOut]:
+    return [
+        WavelengthRangeOut(id=r.id, min_nm=r.min_nm, max_nm=r.max_nm, kind=r.kind) for r in presets.values()
+    ]
+
+
+@router.get("/instruments", summary="Instrument presets")
+async def instruments() -> list[WavelengthRangeOut]:
+    """Instrument arms (EFE_VIS, EFE_NIR, ESPRESSO, EXPRES, NEID, CARMENES_VIS, CARMENES_NIR)."""
+    from engine.sim.presets import INSTRUMENTS
+
+    return _ranges(INSTRUMENTS)
+
+
+@router.get("/bands", summary="Photometric-band presets")
+async def bands() -> list[WavelengthRangeOut]:
+    """Photometric bands B V R I Z Y J H K (METHOD.md ranges)."""
+    from engine.sim.presets import BANDS
+
+    return _ranges(BANDS)
+
+
+@router.get("/stars", summary="Stellar presets")
+async def stars() -> list[StarOut]:
+    """Stellar presets with their atmospheric parameters."""
+    from engine.stars.presets import STARS
+
+    out = []
+    for s in STARS.values():
+        ld = getattr(s, "limb_darkening", None)
+        ld = list(ld) if isinstance(ld, tuple | list) else ld
+        out.append(
+            StarOut(
+                id=s.id, teff_k=s.teff_k, logg=s.logg, mh=s.mh, vsini_km_s=s.vsini_km_s, limb_darkening=ld
+            )
+        )
+    return out
+
+
+@router.get("/sites", summary="Observing-site presets")
+async def sites() -> list[SiteOut]:
+    """Sites (true and mismatched atmospheres)."""
+    from engine.atmosphere.sites import SITES
+
+    fields = set(SiteOut.model_fields)
+    return [
+        SiteOut(**{k: v for k, v in dataclasses.asdict(s).items() if k in fields}) for s in SITES.values()
+    ]
+
+
+@router.get("/methods", summary="RV extraction methods")
+async def methods() -> list[MethodOut]:
+    """The five telluric-handling methods and what each assumes."""
+    return [
+        MethodOut(id=m.value, title=t, description=d, uses_mismatch_site=u)
+        for m, (t, d, u) in METHOD_INFO.items()
+    ]
