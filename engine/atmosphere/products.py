@@ -1,10 +1,81 @@
-"""Data products of this group (see :mod:`engine.data.products`)."""
+"""Data products of the ``tellurics`` group: one zenith optical-depth file per site and month.
+
+``tellurics/<site>/<MM>.npz`` holds, for ``kitt_peak`` and ``maunakea`` and months
+1..12 (the climatological state of the month, the studies' "15th"), the zenith
+optical depth per species at the reference PWV on the native grid (float32,
+compressed), the grid (``grid_start``, ``grid_n``, ``grid_step``), and in its
+metadata the atmospheric state (layer P, T, VMRs, columns, PWV_ref, surface state).
+Parameters ``min_nm``/``max_nm`` (default 350-2500 nm) let tests build slices.
+"""
 
 from __future__ import annotations
 
-from engine.data.products import Product
+import time
+from typing import Any
+
+import numpy as np
+
+from engine.atmosphere.synthesis import SPECIES, SYNTHESIS_SOURCES, AtmosphereSpec, synthesize
+from engine.data.products import BuildContext, Product
+from engine.data.store import save_arrays
+from engine.grid import NATIVE_STEP, LogGrid
+
+__all__ = ["TELLURIC_SITES", "build_telluric_state", "products", "telluric_product", "telluric_relpath"]
+
+TELLURIC_SITES = ("kitt_peak", "maunakea")
+DEFAULT_MIN_NM = 350.0
+DEFAULT_MAX_NM = 2500.0
+DEFAULT_PWV_REF_MM = 5.0
+
+LIMITATIONS = (
+    "CH4, CO2 beyond 1.8 um and N2O (1.4-2.5 um) come from the NASA PSG per-species transmittance "
+    "(R=100k, sea-level template) rescaled to the site column: their line shapes there are PSG's, "
+    "not the site's, and smoothed to R=100k. O3 has continua only (Chappuis/Huggins), no lines. "
+    "No CO. Site profiles are MIPAS climatologies scaled to the site (Kitt Peak: measured monthly "
+    "night-time surface P and T; Maunakea: the tropical climatology, the same for every month). "
+    "Line mixing and non-Voigt line shapes are neglected."
+)
+
+
+def telluric_relpath(site: str, month: int) -> str:
+    """Product path under ``products/``."""
+    return f"tellurics/{site}/{month:02d}.npz"
+
+
+def build_telluric_state(ctx: BuildContext) -> dict[str, Any]:
+    """Builder: synthesize one site-month and store tau per species (float32) + the state."""
+    p = dict(ctx.params)
+    spec = AtmosphereSpec(site=p["site"], month=int(p["month"]), pwv_ref_mm=float(p["pwv_ref_mm"]),
+                          n_layers=int(p.get("n_layers", 30)))
+    grid = LogGrid.covering(float(p["min_nm"]), float(p["max_nm"]), NATIVE_STEP)
+    t0 = time.perf_counter()
+    tau, meta = synthesize(ctx.data, spec, grid, report=ctx.report)
+    meta = {**meta, "synthesis_seconds": round(time.perf_counter() - t0, 2), "species": list(SPECIES),
+            "grid": {"start": grid.start, "n": grid.n, "step": grid.step}, "frame": "vacuum",
+            "quantity": "zenith optical depth at pwv_ref_mm"}
+    arrays: dict[str, np.ndarray] = {f"tau_{s}": tau[s].astype(np.float32) for s in SPECIES}
+    arrays["grid_start"] = np.array(grid.start, dtype=np.int64)
+    arrays["grid_n"] = np.array(grid.n, dtype=np.int64)
+    arrays["grid_step"] = np.array(grid.step, dtype=np.float64)
+    save_arrays(ctx.output, arrays, meta)
+    return {k: v for k, v in meta.items() if k != "layers"} | {"layers_pwv_mm": meta["layers"]["pwv_mm"]}
+
+
+def telluric_product(site: str, month: int) -> Product:
+    """The product of one site-month (default parameters)."""
+    return Product(
+        id=f"tellurics/{site}/{month:02d}",
+        group="tellurics",
+        relpath=telluric_relpath(site, month),
+        sources=SYNTHESIS_SOURCES,
+        builder=build_telluric_state,
+        params={"site": site, "month": month, "min_nm": DEFAULT_MIN_NM, "max_nm": DEFAULT_MAX_NM,
+                "pwv_ref_mm": DEFAULT_PWV_REF_MM, "n_layers": 30},
+        description=f"zenith optical depth per species, {site}, month {month:02d}, 350-2500 nm, native grid",
+        limitations=LIMITATIONS,
+    )
 
 
 def products() -> list[Product]:
-    """The products this group builds."""
-    return []
+    """The products this group builds: 2 sites x 12 months."""
+    return [telluric_product(site, month) for site in TELLURIC_SITES for month in range(1, 13)]

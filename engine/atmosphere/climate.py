@@ -1,0 +1,140 @@
+"""PWV climatology: the measured Kitt Peak SuomiNet GPS record, per calendar month.
+
+The ``kpno_pwv`` source carries ``measured_pwv.csv`` (unix time, PWV in mm and its
+error for the KITT receiver and four nearby ones, 2010-2019, 30-min cadence).  Only
+the Kitt Peak receiver itself (``KITT``) is used.  Cleaning (parameters):
+
+- missing values, PWV <= ``min_mm`` (0.1 mm: the GPS retrieval's floor) or
+  > ``max_mm`` (40 mm) and PWV errors > ``max_err_mm`` (3 mm) are dropped;
+- the interval the pwv_kpno authors flag as bad for KITT (2016-01-01 to 2016-04-01,
+  from the source's ``config.json``) is dropped;
+- night-time only by default (02:24-12:00 UT = 19:24-05:00 MST): the simulated
+  observations are at night.
+
+The night simulator samples a month's empirical distribution:
+:meth:`PWVClimatology.samples`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from engine.data.layout import DataDir
+from engine.data.store import load_arrays
+
+__all__ = ["PWV_RELPATH", "PWV_SITES", "PWVClimatology", "load_pwv_climatology", "read_kitt_peak_pwv"]
+
+PWV_RELPATH = "sites/kitt_peak_pwv.npz"
+PWV_SITES = ("kitt_peak",)
+_CSV = "pwv_kpno/site_data/kitt_peak/measured_pwv.csv"
+_CONFIG = "pwv_kpno/site_data/kitt_peak/config.json"
+
+
+@dataclass(frozen=True)
+class PWVClimatology:
+    """Measured PWV values per calendar month.
+
+    Attributes
+    ----------
+    site : str
+        Site id.
+    by_month : Mapping[int, ndarray]
+        Month (1..12) -> PWV values, mm (read-only).
+    meta : Mapping
+        Provenance and cleaning counts.
+    """
+
+    site: str
+    by_month: Mapping[int, NDArray[np.float64]]
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def samples(self, month: int) -> NDArray[np.float64]:
+        """Measured PWV values (mm) of calendar month ``month`` (1..12)."""
+        if month not in self.by_month:
+            raise ValueError(f"month must be 1..12, got {month!r}")
+        return self.by_month[month]
+
+    def median_mm(self, month: int) -> float:
+        """Median PWV of a month, mm."""
+        return float(np.median(self.samples(month)))
+
+
+def read_kitt_peak_pwv(
+    kpno_dir: Path,
+    *,
+    min_mm: float = 0.1,
+    max_mm: float = 40.0,
+    max_err_mm: float = 3.0,
+    night_only: bool = True,
+) -> tuple[dict[int, NDArray[np.float64]], dict[str, Any]]:
+    """Clean the KITT record and split it by month (see module docstring).
+
+    Returns
+    -------
+    by_month : dict
+        Month -> PWV values (mm), in time order.
+    meta : dict
+        Counts kept and dropped per reason.
+    """
+    root = Path(kpno_dir)
+    with open(root / _CSV) as fh:
+        header = fh.readline().strip().split(",")
+    data = np.genfromtxt(root / _CSV, delimiter=",", skip_header=1, usecols=(
+        header.index("date"), header.index("KITT"), header.index("KITT_err")))
+    t, pwv, err = data[:, 0], data[:, 1], data[:, 2]
+    present = np.isfinite(pwv)
+    ok = present & (pwv > min_mm) & (pwv <= max_mm) & ~(np.isfinite(err) & (err > max_err_mm))
+    cuts = json.loads((root / _CONFIG).read_text()).get("data_cuts", {}).get("KITT", {}).get("date", [])
+    flagged = np.zeros_like(ok)
+    for lo, hi in cuts:
+        flagged |= (t >= lo) & (t <= hi)
+    ok &= ~flagged
+    frac_day = (t % 86400.0) / 86400.0
+    if night_only:
+        ok &= (frac_day > 0.1) & (frac_day < 0.5)
+    months = (t.astype("datetime64[s]").astype("datetime64[M]").astype(np.int64) % 12) + 1
+    by_month = {m: pwv[ok & (months == m)] for m in range(1, 13)}
+    meta = {
+        "receiver": "KITT",
+        "n_present": int(present.sum()),
+        "n_kept": int(ok.sum()),
+        "n_flagged_interval": int((present & flagged).sum()),
+        "night_only": night_only,
+        "min_mm": min_mm,
+        "max_mm": max_mm,
+        "max_err_mm": max_err_mm,
+        "median_mm": {m: float(np.median(v)) if v.size else None for m, v in by_month.items()},
+        "years": [int(str(np.min(t).astype("datetime64[s]"))[:4]), int(str(np.max(t).astype("datetime64[s]"))[:4])],
+    }
+    return by_month, meta
+
+
+def load_pwv_climatology(data: DataDir, site: str) -> PWVClimatology:
+    """The per-month PWV climatology of a site from its built product.
+
+    Raises
+    ------
+    ValueError
+        For a site without a measured PWV record (only ``kitt_peak``).
+    engine.data.ProductError
+        When the product is not built (run ``telluric-rv data build --only sites``).
+    """
+    if site not in PWV_SITES:
+        raise ValueError(
+            f"no measured PWV record for site {site!r}; available: {', '.join(PWV_SITES)} "
+            "(simulations draw the nightly PWV from the true site's record)"
+        )
+    from engine.atmosphere.climate_products import products
+    from engine.data.products import require_product
+
+    path = require_product(products()[0], data)
+    arrays, meta = load_arrays(path)
+    by_month = {m: arrays[f"month_{m:02d}"] for m in range(1, 13)}
+    return PWVClimatology(site, by_month, meta)

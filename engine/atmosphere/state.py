@@ -1,0 +1,174 @@
+"""Telluric states (built products) and nightly transmission spectra.
+
+Nightly transmission (METHOD.md):
+
+.. math::
+
+    T_s(\\lambda) = \\exp\\left(-\\tau_s(\\lambda)\\, X\\, f_s\\right), \\qquad
+    f_{H_2O} = \\mathrm{PWV}/\\mathrm{PWV}_{ref}, \\quad f_{s \\neq H_2O} = 1,
+    \\qquad T = \\prod_s T_s,
+
+with X the airmass (plane-parallel scaling of the zenith optical depth) and then a
+Doppler shift by ``velocity_km_s`` (positive = redshift): on the ln(lambda) grid a
+shift is a translation by ``v/c``, ``T'(x) = T(x - v/c)``, applied to each tau_s by
+cubic-spline interpolation (:func:`scipy.ndimage.shift`, ``order=3``; tau clipped at
+zero afterwards).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import shift as nd_shift
+
+from engine.atmosphere.products import telluric_product
+from engine.atmosphere.synthesis import SPECIES
+from engine.constants import C_KM_S
+from engine.data.layout import DataDir
+from engine.data.products import ProductError, product_status
+from engine.data.store import load_arrays, read_json
+from engine.grid import LogGrid
+
+__all__ = ["TelluricState", "TransmissionError", "load_telluric_state", "shift_spectrum", "transmission"]
+
+
+class TransmissionError(ValueError):
+    """Invalid transmission request; carries the offending values."""
+
+    def __init__(self, message: str, **values: Any) -> None:
+        super().__init__(message)
+        self.values = values
+
+
+@dataclass(frozen=True)
+class TelluricState:
+    """Zenith optical depths of one site-month on a native grid.
+
+    Attributes
+    ----------
+    site : str
+    month : int
+    grid : LogGrid
+    tau : Mapping[str, ndarray]
+        Zenith optical depth per species of :data:`SPECIES` at ``pwv_ref_mm``
+        (float64, read-only).
+    pwv_ref_mm : float
+    meta : Mapping
+        The atmospheric state (layers, columns, sources, limitations).
+    """
+
+    site: str
+    month: int
+    grid: LogGrid
+    tau: Mapping[str, NDArray[np.float64]]
+    pwv_ref_mm: float
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def sub(self, min_nm: float, max_nm: float) -> TelluricState:
+        """The state restricted to ``[min_nm, max_nm]`` (views, no copies)."""
+        g = self.grid.sub(min_nm, max_nm)
+        sl = self.grid.slice_of(g)
+        return dataclasses.replace(self, grid=g, tau=MappingProxyType({k: v[sl] for k, v in self.tau.items()}))
+
+
+def _built_path(data: DataDir, site: str, month: int) -> tuple[Any, dict[str, Any]]:
+    product = telluric_product(site, month)
+    st = product_status(product, data)
+    path = data.product(product.relpath)
+    if st["state"] == "built":
+        return path, dict(product.params)
+    if st["state"] == "stale":
+        # a slice built by tests (other min_nm/max_nm, same everything else) is current too
+        side = read_json(path.with_name(path.name + ".json"))
+        params = dict(side.get("params", {}))
+        sliced = dataclasses.replace(product, params={**product.params, "min_nm": params.get("min_nm"),
+                                                      "max_nm": params.get("max_nm")})
+        if side.get("key") == sliced.key():
+            return path, params
+    raise ProductError(
+        product.id,
+        f"is {st['state']} in {data.root}; run `telluric-rv data build --only tellurics`",
+    )
+
+
+def load_telluric_state(
+    data: DataDir, site: str, month: int, *, min_nm: float | None = None, max_nm: float | None = None
+) -> TelluricState:
+    """Read a built site-month (optionally a wavelength slice of it).
+
+    Raises
+    ------
+    engine.data.ProductError
+        When the product is missing or stale (says to run ``telluric-rv data build --only tellurics``).
+    engine.grid.GridError
+        When ``[min_nm, max_nm]`` is outside the built range.
+    """
+    if site not in ("kitt_peak", "maunakea"):
+        raise ValueError(f"no telluric products for site {site!r}; available: kitt_peak, maunakea")
+    if not 1 <= int(month) <= 12:
+        raise ValueError(f"month must be 1..12, got {month!r}")
+    path, _ = _built_path(data, site, int(month))
+    arrays, meta = load_arrays(path)
+    grid = LogGrid(int(arrays["grid_start"]), int(arrays["grid_n"]), float(arrays["grid_step"]))
+    tau = {}
+    for s in SPECIES:
+        a = arrays[f"tau_{s}"].astype(np.float64)
+        a.setflags(write=False)
+        tau[s] = a
+    state = TelluricState(site, int(month), grid, MappingProxyType(tau), float(meta["pwv_ref_mm"]), meta)
+    if min_nm is not None or max_nm is not None:
+        lo = grid.min_nm if min_nm is None else float(min_nm)
+        hi = grid.max_nm if max_nm is None else float(max_nm)
+        if not grid.contains(lo, hi):
+            from engine.grid import GridError
+
+            raise GridError("requested range lies outside the built telluric product; rebuild with a wider "
+                            "min_nm/max_nm", min_nm=lo, max_nm=hi, built_min_nm=grid.min_nm,
+                            built_max_nm=grid.max_nm)
+        state = state.sub(lo, hi)
+    return state
+
+
+def shift_spectrum(y: NDArray[np.float64], velocity_km_s: float, step: float) -> NDArray[np.float64]:
+    """Shift samples on a ln(lambda) grid by ``v/c`` (positive = redshift), cubic spline, edges held."""
+    if velocity_km_s == 0.0:
+        return np.asarray(y, dtype=np.float64)
+    shift_samples = velocity_km_s / C_KM_S / step
+    return nd_shift(np.asarray(y, dtype=np.float64), shift_samples, order=3, mode="nearest")
+
+
+def transmission(
+    state: TelluricState, *, airmass: float, pwv_mm: float, velocity_km_s: float = 0.0
+) -> dict[str, NDArray[np.float64]]:
+    """Transmission per species and ``"total"`` on ``state.grid`` (module docstring).
+
+    Parameters
+    ----------
+    state : TelluricState
+    airmass : float
+        >= 1.
+    pwv_mm : float
+        Precipitable water vapour, mm (>= 0).
+    velocity_km_s : float
+        Doppler shift applied to the spectrum, km/s (positive = redshift).
+    """
+    if not (np.isfinite(airmass) and airmass >= 1.0):
+        raise TransmissionError("airmass must be finite and >= 1", airmass=airmass)
+    if not (np.isfinite(pwv_mm) and pwv_mm >= 0.0):
+        raise TransmissionError("pwv_mm must be finite and >= 0", pwv_mm=pwv_mm)
+    out: dict[str, NDArray[np.float64]] = {}
+    total_tau = np.zeros(state.grid.n)
+    for s in SPECIES:
+        f = pwv_mm / state.pwv_ref_mm if s == "h2o" else 1.0
+        tau = shift_spectrum(state.tau[s], velocity_km_s, state.grid.step) * (airmass * f)
+        np.maximum(tau, 0.0, out=tau)
+        total_tau += tau
+        out[s] = np.exp(-tau)
+    out["total"] = np.exp(-total_tau)
+    return out

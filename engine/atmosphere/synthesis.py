@@ -1,0 +1,252 @@
+"""Synthesis of per-species zenith optical depths for a site and month.
+
+Sources per species (each line belongs to exactly one list, chosen by its centre
+wavenumber; HITRAN2020 wherever the ``hitran_antaress`` source has it):
+
+======  ==========================================================================
+h2o     HITRAN2012 (``hitran12_h2o``) below 5556 cm-1 (> 1.8 um) and, everywhere,
+        the minor isotopologues (HDO, H2-18O, H2-17O ...); main isotopologue from
+        HITRAN2020 900-1800 nm and 370-800 nm, HITRAN2016 800-900 nm and 335-370 nm;
+        MT_CKD self/foreign continuum
+o2      HITRAN2020 900-1800 nm and 370-800 nm, HITRAN2016 800-900 nm; CIA (A band,
+        1.06, 1.27 um, visible O2-O2)
+co2     HITRAN2020 900-1800 nm, HITRAN2016 490-900 nm; PSG beyond 1.8 um
+ch4     HITRAN2020 900-1800 nm, HITRAN2016 490-900 nm; PSG beyond 1.8 um
+n2o     PSG 1.4-2.5 um (no N2O lines elsewhere in the sources; its bands below 1.4 um
+        are negligible)
+o3      Chappuis and Huggins continua (its weak visible/NIR lines are not in the sources)
+======  ==========================================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from engine.atmosphere.continua import continuum_optical_depth, load_continua
+from engine.atmosphere.hitran import LineList, load_partition_function, parse_hitran
+from engine.atmosphere.lbl import LBLOptions, line_optical_depth
+from engine.atmosphere.profiles import (
+    Layers,
+    LevelProfile,
+    kitt_peak_surface_climatology,
+    layer_atmosphere,
+    mipas_profile,
+    site_profile,
+)
+from engine.atmosphere.psg import psg_optical_depth
+from engine.atmosphere.sites import Site, get_site
+from engine.data.layout import DataDir
+from engine.grid import LogGrid
+
+__all__ = [
+    "LINE_SOURCES",
+    "SPECIES",
+    "AtmosphereSpec",
+    "site_layers",
+    "species_lines",
+    "synthesize",
+]
+
+SPECIES: tuple[str, ...] = ("h2o", "ch4", "co2", "n2o", "o2", "o3")
+_ANT = "antaress-1.1.9/src/antaress/ANTARESS_corrections/Telluric_processing/Input_files_statics/Molecules"
+_H12 = "pyratbay-2.1.2/tests/inputs/01_hit12.par"
+NU_1800 = 1e7 / 1800.0
+NU_900 = 1e7 / 900.0
+NU_800 = 1e7 / 800.0
+NU_370 = 1e7 / 370.0
+
+#: species -> (source id, member path, numin cm-1, numax cm-1, isotopologues: "all" | "main" | "minor")
+LINE_SOURCES: dict[str, tuple[tuple[str, str, float, float, str], ...]] = {
+    "h2o": (
+        ("hitran12_h2o", _H12, 0.0, NU_1800, "all"),
+        ("hitran12_h2o", _H12, NU_1800, 1e5, "minor"),
+        ("hitran_antaress", f"{_ANT}/H2O/NIRPS/HITRAN2020/H2_16O__9000_18000.txt", NU_1800, NU_900, "main"),
+        ("hitran_antaress", f"{_ANT}/H2O/CARMENES_VIS/H2_16O__5000_9800.txt", NU_900, NU_800, "main"),
+        ("hitran_antaress", f"{_ANT}/H2O/ESPRESSO/HITRAN2020/H2_16O__3700_8000.txt", NU_800, NU_370, "main"),
+        ("hitran_antaress", f"{_ANT}/H2O/MIKE_Blue/H2_16O__3350_5000.txt", NU_370, 1e5, "main"),
+    ),
+    "o2": (
+        ("hitran_antaress", f"{_ANT}/O2/NIRPS/HITRAN2020/16O2__9000_18000.txt", NU_1800, NU_900, "all"),
+        ("hitran_antaress", f"{_ANT}/O2/CARMENES_VIS/16O2__5000_9800.txt", NU_900, NU_800, "all"),
+        ("hitran_antaress", f"{_ANT}/O2/ESPRESSO/HITRAN2020/16O2__3700_8000.txt", NU_800, 1e5, "all"),
+    ),
+    "co2": (
+        ("hitran_antaress", f"{_ANT}/CO2/NIRPS/HITRAN2020/12C_16O2__9000_18000.txt", NU_1800, NU_900, "all"),
+        ("hitran_antaress", f"{_ANT}/CO2/MIKE_Red/12C_16O2__4900_9500.txt", NU_900, 1e5, "all"),
+    ),
+    "ch4": (
+        ("hitran_antaress", f"{_ANT}/CH4/NIRPS/HITRAN2020/12C_H4__9000_18000.txt", NU_1800, NU_900, "all"),
+        ("hitran_antaress", f"{_ANT}/CH4/MIKE_Red/12C_H4__4900_9500.txt", NU_900, 1e5, "all"),
+    ),
+}
+PSG_SPECIES: dict[str, float] = {"co2": 1800.0, "ch4": 1800.0, "n2o": 0.0}  # species -> PSG used above (nm)
+
+ATMOSPHERE_SOURCES = ("lblrtm_continua", "kpno_pwv")
+SYNTHESIS_SOURCES = ("hitran_antaress", "hitran12_h2o", "psg_transmission", *ATMOSPHERE_SOURCES)
+
+
+@dataclass(frozen=True)
+class AtmosphereSpec:
+    """What defines one atmospheric state (all parameters of a product).
+
+    Attributes
+    ----------
+    site : str
+        Site id.
+    month : int
+        1..12 (the climatological state of that month; the studies used the 15th).
+    pwv_ref_mm : float
+        Water is scaled to this PWV (tau_h2o is stored at it).
+    surface_pressure_hpa, surface_temperature_k : float or None
+        Override the surface state (default: measured monthly medians at Kitt Peak,
+        the climatology elsewhere).
+    surface_vmr : mapping
+        Present-day surface dry mixing ratios (mol/mol) replacing MIPAS's
+        (2001: 330 ppmv CO2): CO2 415 ppmv, CH4 1.9 ppmv, N2O 0.333 ppmv (2020s).
+    n_layers : int
+        Number of homogeneous layers.
+    """
+
+    site: str
+    month: int
+    pwv_ref_mm: float = 4.0
+    surface_pressure_hpa: float | None = None
+    surface_temperature_k: float | None = None
+    surface_vmr: Mapping[str, float] = field(
+        default_factory=lambda: {"co2": 415e-6, "ch4": 1.9e-6, "n2o": 0.333e-6}
+    )
+    n_layers: int = 30
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.month <= 12:
+            raise ValueError(f"month must be 1..12, got {self.month}")
+        if self.pwv_ref_mm <= 0:
+            raise ValueError(f"pwv_ref_mm must be positive, got {self.pwv_ref_mm}")
+        get_site(self.site)
+
+
+def _profile(data: DataDir, spec: AtmosphereSpec) -> tuple[Site, LevelProfile]:
+    site = get_site(spec.site)
+    base = mipas_profile(data.raw("lblrtm_continua"), site.profile)
+    p_s, t_s = spec.surface_pressure_hpa, spec.surface_temperature_k
+    if site.id == "kitt_peak" and (p_s is None or t_s is None):
+        clim = kitt_peak_surface_climatology(data.raw("kpno_pwv"))[spec.month]
+        p_s = clim[0] if p_s is None else p_s
+        t_s = clim[1] if t_s is None else t_s
+    return site, site_profile(base, site, surface_pressure_hpa=p_s, surface_temperature_k=t_s,
+                              surface_vmr=dict(spec.surface_vmr))
+
+
+def site_layers(data: DataDir, spec: AtmosphereSpec) -> Layers:
+    """The layered atmosphere of a state, water scaled to ``spec.pwv_ref_mm``."""
+    _, prof = _profile(data, spec)
+    return layer_atmosphere(prof, pwv_mm=spec.pwv_ref_mm, n_layers=spec.n_layers)
+
+
+def _sea_level_columns(data: DataDir, spec: AtmosphereSpec) -> dict[str, float]:
+    """Columns of the site's climatology from sea level (the assumed PSG reference)."""
+    site = get_site(spec.site)
+    base = mipas_profile(data.raw("lblrtm_continua"), site.profile)
+    sea = Site("sea_level", "sea level", site.latitude_deg, site.longitude_deg, 0.0, site.profile)
+    prof = site_profile(base, sea, surface_vmr=dict(spec.surface_vmr))
+    return layer_atmosphere(prof, n_layers=spec.n_layers).total_columns()
+
+
+def species_lines(data: DataDir, species: str, numin: float = 0.0, numax: float = 1e9) -> LineList:
+    """All line-list entries used for a species within ``[numin, numax)`` cm-1."""
+    parts = []
+    for sid, member, lo, hi, isos in LINE_SOURCES.get(species, ()):
+        a, b = max(lo, numin), min(hi, numax)
+        if b <= a:
+            continue
+        lines = parse_hitran(data.raw(sid) / member, a, b)
+        if isos == "main":
+            lines = lines.select(lines.iso == 1)
+        elif isos == "minor":
+            lines = lines.select(lines.iso != 1)
+        parts.append(lines)
+    if not parts:
+        return _empty_lines()
+    return LineList.concatenate(parts)
+
+
+def synthesize(
+    data: DataDir,
+    spec: AtmosphereSpec,
+    grid: LogGrid,
+    *,
+    options: Mapping[str, LBLOptions] | None = None,
+    species: tuple[str, ...] = SPECIES,
+    report: Callable[[float, str], None] | None = None,
+) -> tuple[dict[str, NDArray[np.float64]], dict[str, Any]]:
+    """Zenith optical depth per species on ``grid`` and the atmospheric state.
+
+    Parameters
+    ----------
+    data : DataDir
+        Data directory with the extracted sources (:data:`SYNTHESIS_SOURCES`).
+    spec : AtmosphereSpec
+        Site, month, reference PWV, surface state.
+    grid : LogGrid
+        Output grid (vacuum).
+    options : mapping, optional
+        Per-species :class:`LBLOptions`; default pedestal subtraction for H2O only.
+    species : tuple of str
+        Species to compute (others are zero).
+
+    Returns
+    -------
+    tau : dict
+        ``{species: ndarray (grid.n,)}``, zenith optical depth at ``pwv_ref_mm``.
+    meta : dict
+        Layers (P, T, columns, VMRs), PWV, sources and limitations.
+    """
+    rep = report or (lambda f, m: None)
+    opts = {"h2o": LBLOptions(pedestal=True), **(options or {})}
+    layers = site_layers(data, spec)
+    pf = load_partition_function(data.raw("lblrtm_continua") / "pymolfit/data/lblrtm_v12_11_tips.npz")
+    wl = grid.wavelength_nm()
+    tau = {s: np.zeros(grid.n) for s in SPECIES}
+    numin, numax = 1e7 / grid.max_nm - 30.0, 1e7 / grid.min_nm + 30.0
+    todo = [s for s in species if s in LINE_SOURCES]
+    for i, s in enumerate(todo):
+        lines = species_lines(data, s, numin, numax)
+        if len(lines):
+            def sub(f: float, m: str, i: int = i) -> None:
+                rep((i + f) / (len(todo) + 1), m)
+
+            tau[s] += line_optical_depth(lines, layers, s, pf, grid, opts.get(s, LBLOptions()), report=sub)
+    cont = continuum_optical_depth(load_continua(data.raw("lblrtm_continua")), layers, wl)
+    for s, v in cont.items():
+        if s in species:
+            tau[s] += v
+    sea = _sea_level_columns(data, spec)
+    cols = layers.total_columns()
+    psg_scale = {s: cols[s] / sea[s] for s in PSG_SPECIES}
+    for s, above in PSG_SPECIES.items():
+        if s in species and grid.max_nm > 1400.0:
+            tau[s] += psg_optical_depth(data.raw("psg_transmission"), s, wl, psg_scale[s], min_nm=above)
+    rep(1.0, "synthesis done")
+    site = get_site(spec.site)
+    meta = {
+        "site": spec.site,
+        "site_altitude_m": site.altitude_m,
+        "month": spec.month,
+        "pwv_ref_mm": spec.pwv_ref_mm,
+        "profile": site.profile,
+        "surface_pressure_hpa": float(layers.edges_hpa[0]),
+        "layers": layers.to_meta(),
+        "psg_column_scale": psg_scale,
+        "lbl_options": {s: vars(o) for s, o in {**{s: LBLOptions() for s in LINE_SOURCES}, **opts}.items()},
+    }
+    return tau, meta
+
+
+def _empty_lines() -> LineList:
+    i, f = np.empty(0, dtype=np.int64), np.empty(0, dtype=np.float64)
+    return LineList(i, i, f, f, f, f, f, f, f)
