@@ -1,1 +1,66 @@
-"""Simulation: nights, observations, RV extraction, budgets, result cache."""
+"""Simulation: nights, observations, RV extraction, budgets, result cache.
+
+Public API (see docs/method.md for every modelling choice)::
+
+    cfg = SimulationConfig(n_orders=230)             # the physics, frozen
+    inputs = load_inputs(cfg, DataDir(root))          # or analytic_inputs(cfg)
+    result = run_simulation(cfg, inputs, workers=2)   # or simulate(cfg, data, cache=...)
+    rows = budget(result, [INSTRUMENTS["NEID"], BANDS["J"], resolve_range("1100-1300")])
+"""
+
+from engine.sim.cache import ResultCache, simulate
+from engine.sim.config import METHODS, ConfigError, SimulationConfig
+from engine.sim.core import photon_sigma_snr1
+from engine.sim.inputs import (
+    InputsError,
+    SimulationInputs,
+    SiteTemplates,
+    analytic_inputs,
+    data_checksums,
+    load_inputs,
+)
+from engine.sim.nights import Nights, make_nights
+from engine.sim.photon import photon_sigma, pixel_weights
+from engine.sim.presets import BANDS, COMPARISON, INSTRUMENTS, WavelengthRange, resolve_range
+from engine.sim.result import (
+    BudgetError,
+    MethodBudget,
+    RangeBudget,
+    SimulationResult,
+    budget,
+    orders_in_range,
+    residual_vs_depth,
+)
+from engine.sim.run import run_simulation
+
+__all__ = [
+    "BANDS",
+    "COMPARISON",
+    "INSTRUMENTS",
+    "METHODS",
+    "BudgetError",
+    "ConfigError",
+    "InputsError",
+    "MethodBudget",
+    "Nights",
+    "RangeBudget",
+    "ResultCache",
+    "SimulationConfig",
+    "SimulationInputs",
+    "SimulationResult",
+    "SiteTemplates",
+    "WavelengthRange",
+    "analytic_inputs",
+    "budget",
+    "data_checksums",
+    "load_inputs",
+    "make_nights",
+    "orders_in_range",
+    "photon_sigma",
+    "photon_sigma_snr1",
+    "pixel_weights",
+    "residual_vs_depth",
+    "resolve_range",
+    "run_simulation",
+    "simulate",
+]

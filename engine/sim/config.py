@@ -1,0 +1,246 @@
+"""The frozen configuration of one simulation and its content-addressed key.
+
+A :class:`SimulationConfig` holds the *physics* of one simulated year (star, sites,
+instrument, nights model, methods) with a default for every field; the studies'
+fiducial is the default.  :meth:`SimulationConfig.key` hashes a canonical JSON of
+the physics, rounded to physical tolerance, together with the data checksums and
+the engine version: the same physics always maps to the same cached result, and an
+execution knob (number of workers, progress callback) never enters the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from engine._version import __version__
+
+__all__ = [
+    "AIRMASS_MODELS",
+    "METHODS",
+    "ConfigError",
+    "SimulationConfig",
+]
+
+#: The five RV extraction methods of METHOD.md, in the studies' order.
+METHODS: tuple[str, ...] = (
+    "ccf_no_correction",
+    "ccf_division",
+    "ccf_division_mismatch",
+    "forward_model",
+    "forward_model_mismatch",
+)
+
+#: Nights models: ``"transit_spread"`` (seeded, analytic, any site) or
+#: ``"astropy"`` (real airmass and barycentric correction for target coordinates).
+AIRMASS_MODELS: tuple[str, ...] = ("transit_spread", "astropy")
+
+TELLURIC_WEIGHTINGS: tuple[str, ...] = ("none", "T", "T2")
+RMS_ABOUT: tuple[str, ...] = ("mean", "zero")
+
+
+class ConfigError(ValueError):
+    """An invalid configuration field; ``field`` names it, ``value`` is what was given."""
+
+    def __init__(self, field: str, value: Any, message: str) -> None:
+        super().__init__(f"{field}={value!r}: {message}")
+        self.field = field
+        self.value = value
+
+
+def _round_sig(x: float, digits: int = 9) -> float:
+    """Round to ``digits`` significant digits (physical tolerance of the key)."""
+    if x == 0.0 or not math.isfinite(x):
+        return x
+    return round(x, digits - 1 - math.floor(math.log10(abs(x))))
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """One simulated year of nightly observations (the physics only).
+
+    Parameters
+    ----------
+    star : str
+        Stellar preset id (``engine.stars.presets.STARS``), e.g. ``"M2V"``, ``"G2V"``.
+    site, mismatch_site : str
+        Site ids of the true atmosphere and of the mismatched ("K-profile") templates.
+    resolving_power : float
+        R = lambda / FWHM of the Gaussian LSF, constant over the range.
+    sampling_px_per_resel : float
+        Detector pixels per LSF FWHM.  Default 3: above Nyquist (2) so a Gaussian LSF
+        is sampled without aliasing the stellar lines, and the value of modern
+        stabilised spectrographs (ESPRESSO, NEID, EXPRES sample the FWHM by 3-4 px).
+    n_nights : int
+        Nights simulated, one per day starting on 1 January.
+    bc_amplitude_km_s : float
+        Semi-amplitude A of the barycentric correction BC(d) = A sin(2 pi d/365.25 - pi/2).
+        Fiducial 10.7 km/s (the studies); 30 km/s is the printed equation's value.
+    seed : int
+        Seed of the nights model (airmass, PWV draws, photon noise); recorded in
+        provenance.
+    min_nm, max_nm : float
+        Range cut into ``n_orders`` orders of constant d(lambda)/lambda.
+    n_orders : int
+        Number of orders (edges in geometric progression).
+    methods : tuple of str
+        Subset of :data:`METHODS` to run.
+    fit_microtellurics : bool
+        Fit also the species whose maximum depth in an order is below
+        ``microtelluric_depth`` (fiducial: frozen at their nominal strength).
+    microtelluric_depth : float
+        Depth threshold (1 - T) of a species in an order below which it is frozen.
+    injected_rv_m_s : float
+        Stellar RV injected on every night (the error is measured minus injected).
+    airmass_model : str
+        ``"transit_spread"``: the target is observed near transit with a seasonal
+        hour-angle drift plus scheduling jitter (see :mod:`engine.sim.nights`);
+        ``"astropy"``: real airmass and barycentric correction of the target
+        (``target_ra_deg``, ``target_dec_deg``) at transit each night.
+    target_ra_deg, target_dec_deg : float
+        Target coordinates (ICRS).  The default declination, 0 deg, puts the
+        transit airmass at Kitt Peak at 1.18 (mode of the distribution 1.1-1.3).
+    hour_angle_season_h, hour_angle_jitter_h : float
+        Seasonal hour-angle drift amplitude and Gaussian scheduling jitter (hours).
+    max_airmass : float
+        Nights are observed no lower than this airmass (clipped hour angle).
+    lsf_truncation_sigma : float
+        Half-width of the discrete Gaussian LSF kernel, in sigma (5 sigma leaves
+        5.7e-7 of the kernel's weight out; kernels are renormalised to unit sum).
+    shift_spline_order : int
+        Order of the B-spline that shifts the stellar spectrum on the native grid
+        (3 or 5).  Quintic interpolates a 3 km/s wide line sampled at 0.3 km/s to
+        ~1e-6 and is C4-smooth in velocity, so Newton/golden-section peak finders
+        see a smooth function.
+    photon_telluric_weighting : str
+        ``"none"`` (the studies: stellar information only), ``"T"`` (Poisson noise
+        after dividing by the telluric: W T) or ``"T2"`` (W T^2, as some tools do);
+        applies to ``photon_sigma_snr1_m_s``.
+    photon_noise_snr : float
+        0 (fiducial): noiseless observations.  > 0: Poisson-like Gaussian noise of
+        continuum SNR per pixel, drawn from the seeded generator (Monte-Carlo checks).
+    include_tellurics : bool
+        False turns the atmosphere off (control runs).
+    fm_max_iter : int
+        Gauss-Newton iterations of the forward model (stops earlier on convergence).
+    ccf_window_km_s : float
+        Half-width of the velocity search window around the barycentric shift.
+    rms_about : str
+        ``"mean"``: RMS about the nightly mean (a constant offset is degenerate with the
+        systemic velocity, so it is not an RV error); ``"zero"``: about the injected RV.
+    """
+
+    star: str = "M2V"
+    site: str = "kitt_peak"
+    mismatch_site: str = "maunakea"
+    resolving_power: float = 120_000.0
+    sampling_px_per_resel: float = 3.0
+    n_nights: int = 365
+    bc_amplitude_km_s: float = 10.7
+    seed: int = 20220101
+    min_nm: float = 350.0
+    max_nm: float = 2500.0
+    n_orders: int = 230
+    methods: tuple[str, ...] = METHODS
+    fit_microtellurics: bool = False
+    microtelluric_depth: float = 0.01
+    injected_rv_m_s: float = 0.0
+    airmass_model: str = "transit_spread"
+    target_ra_deg: float = 165.0
+    target_dec_deg: float = 0.0
+    hour_angle_season_h: float = 1.5
+    hour_angle_jitter_h: float = 1.0
+    max_airmass: float = 2.0
+    lsf_truncation_sigma: float = 5.0
+    shift_spline_order: int = 5
+    photon_telluric_weighting: str = "none"
+    photon_noise_snr: float = 0.0
+    include_tellurics: bool = True
+    fm_max_iter: int = 8
+    ccf_window_km_s: float = 3.0
+    rms_about: str = "mean"
+    species: tuple[str, ...] = field(default=("h2o", "ch4", "co2", "n2o", "o2", "o3"))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "methods", tuple(self.methods))
+        object.__setattr__(self, "species", tuple(self.species))
+        self._check()
+
+    def _check(self) -> None:
+        def need(cond: bool, name: str, msg: str) -> None:
+            if not cond:
+                raise ConfigError(name, getattr(self, name), msg)
+
+        need(self.resolving_power >= 1000.0, "resolving_power", "must be >= 1000")
+        need(self.resolving_power <= 300_000.0, "resolving_power",
+             "must be <= 300000 (the native grid samples the LSF by >= 3 points per sigma)")
+        need(1.0 <= self.sampling_px_per_resel <= 10.0, "sampling_px_per_resel", "must be in [1, 10]")
+        need(isinstance(self.n_nights, int) and 3 <= self.n_nights <= 3660, "n_nights",
+             "must be an integer in [3, 3660]")
+        need(0.0 <= self.bc_amplitude_km_s <= 35.0, "bc_amplitude_km_s", "must be in [0, 35] km/s")
+        need(0.0 < self.min_nm < self.max_nm, "min_nm", "need 0 < min_nm < max_nm")
+        need(isinstance(self.n_orders, int) and self.n_orders >= 1, "n_orders", "must be an integer >= 1")
+        need(len(self.methods) > 0 and all(m in METHODS for m in self.methods), "methods",
+             f"choose a non-empty subset of {list(METHODS)}")
+        need(len(set(self.methods)) == len(self.methods), "methods", "methods are listed twice")
+        need(0.0 < self.microtelluric_depth < 1.0, "microtelluric_depth", "must be in (0, 1)")
+        need(abs(self.injected_rv_m_s) < 1e5, "injected_rv_m_s", "must be below 100 km/s")
+        need(self.airmass_model in AIRMASS_MODELS, "airmass_model", f"choose one of {list(AIRMASS_MODELS)}")
+        need(-90.0 <= self.target_dec_deg <= 90.0, "target_dec_deg", "must be in [-90, 90]")
+        need(1.0 < self.max_airmass <= 5.0, "max_airmass", "must be in (1, 5]")
+        need(self.hour_angle_season_h >= 0.0, "hour_angle_season_h", "must be >= 0")
+        need(self.hour_angle_jitter_h >= 0.0, "hour_angle_jitter_h", "must be >= 0")
+        need(3.0 <= self.lsf_truncation_sigma <= 10.0, "lsf_truncation_sigma", "must be in [3, 10]")
+        need(self.shift_spline_order in (3, 5), "shift_spline_order", "must be 3 or 5")
+        need(self.photon_telluric_weighting in TELLURIC_WEIGHTINGS, "photon_telluric_weighting",
+             f"choose one of {list(TELLURIC_WEIGHTINGS)}")
+        need(self.photon_noise_snr >= 0.0, "photon_noise_snr", "must be >= 0 (0 = noiseless)")
+        need(1 <= self.fm_max_iter <= 50, "fm_max_iter", "must be in [1, 50]")
+        need(0.3 <= self.ccf_window_km_s <= 50.0, "ccf_window_km_s", "must be in [0.3, 50] km/s")
+        need(self.rms_about in RMS_ABOUT, "rms_about", f"choose one of {list(RMS_ABOUT)}")
+        need(len(self.species) > 0, "species", "name at least one species")
+        need(self.order_width_px >= 50.0, "n_orders",
+             f"orders would be {self.order_width_px:.0f} px wide (< 50); use fewer orders or a wider range")
+
+    @property
+    def order_width_px(self) -> float:
+        """Approximate pixels per order."""
+        return math.log(self.max_nm / self.min_nm) / self.n_orders * self.resolving_power * \
+            self.sampling_px_per_resel
+
+    def physics(self) -> dict[str, Any]:
+        """The canonical description of the physics: every field, floats rounded."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float):
+                v = _round_sig(v)
+            elif isinstance(v, tuple):
+                v = list(v)
+            out[f.name] = v
+        return out
+
+    def key(self, data_checksums: Mapping[str, str] | None = None) -> str:
+        """Content address: sha256 of the canonical physics, data checksums, engine version.
+
+        Returns the first 24 hex digits (96 bits).
+        """
+        blob = json.dumps(
+            {
+                "physics": self.physics(),
+                "data": dict(sorted((data_checksums or {}).items())),
+                "engine_version": __version__,
+            },
+            sort_keys=True,
+            separators=(",", ":"),
+        )
+        return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+    def replace(self, **changes: Any) -> SimulationConfig:
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)

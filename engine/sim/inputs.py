@@ -1,0 +1,396 @@
+"""What a simulation consumes: a stellar spectrum, two sites' telluric templates, PWV.
+
+:class:`SimulationInputs` holds exactly what :func:`engine.sim.run_simulation` needs,
+on anchored native :class:`~engine.grid.LogGrid` grids:
+
+- the continuum-normalised, broadened stellar spectrum (star's rest frame);
+- for the true and the mismatched site, twelve monthly states of zenith optical
+  depth per species at the state's reference PWV;
+- the measured PWV samples of each calendar month at the true site.
+
+:func:`load_inputs` reads them from the data products (the telluric and stellar
+engines, imported lazily); :func:`analytic_inputs` builds small analytic spectra
+made of Gaussian lines, so tests and benchmarks run without any product.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from engine.constants import C_KM_S
+from engine.grid import NATIVE_STEP, LogGrid
+
+__all__ = [
+    "SPECIES",
+    "InputsError",
+    "SimulationInputs",
+    "SiteTemplates",
+    "analytic_inputs",
+    "data_checksums",
+    "input_margin_km_s",
+    "load_inputs",
+]
+
+SPECIES: tuple[str, ...] = ("h2o", "ch4", "co2", "n2o", "o2", "o3")
+
+FloatArray = NDArray[np.float64]
+
+# Fallback site positions (METHOD.md) when engine.atmosphere.sites is unavailable.
+_SITE_FALLBACK: dict[str, tuple[float, float, float]] = {
+    "kitt_peak": (31.96, -111.60, 2096.0),
+    "maunakea": (19.82, -155.47, 4205.0),
+    "paranal": (-24.625, -70.403, 2635.0),
+}
+
+
+class InputsError(ValueError):
+    """Inputs that do not fit a configuration; says which and how to fix it."""
+
+    def __init__(self, message: str, **values: Any) -> None:
+        super().__init__(message)
+        self.values = values
+
+
+def _readonly(a: Any) -> FloatArray:
+    arr = np.array(a, dtype=np.float64, copy=True)
+    arr.setflags(write=False)
+    return arr
+
+
+def site_position(site: str) -> tuple[float, float, float]:
+    """(latitude_deg, longitude_deg, altitude_m) of a site id."""
+    try:
+        from engine.atmosphere.sites import SITES
+
+        s = SITES[site]
+        return (s.latitude_deg, s.longitude_deg, s.altitude_m)
+    except (ImportError, KeyError):
+        if site in _SITE_FALLBACK:
+            return _SITE_FALLBACK[site]
+        raise InputsError(f"unknown site {site!r}; known: {sorted(_SITE_FALLBACK)}", site=site) from None
+
+
+@dataclass(frozen=True)
+class SiteTemplates:
+    """Twelve monthly telluric states of one site on one native grid.
+
+    Parameters
+    ----------
+    site : str
+        Site id.
+    grid : LogGrid
+        Native grid of every optical-depth array.
+    tau : tuple of 12 mappings
+        ``tau[m][species]``: zenith optical depth of month ``m+1`` at ``pwv_ref_mm[m]``.
+    pwv_ref_mm : tuple of 12 floats
+        Reference PWV of each monthly water optical depth, mm.
+    latitude_deg, longitude_deg, altitude_m : float
+        Site position (airmass and barycentric models).
+    """
+
+    site: str
+    grid: LogGrid
+    tau: tuple[Mapping[str, FloatArray], ...]
+    pwv_ref_mm: tuple[float, ...]
+    latitude_deg: float = 0.0
+    longitude_deg: float = 0.0
+    altitude_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if len(self.tau) != 12 or len(self.pwv_ref_mm) != 12:
+            raise InputsError(f"site {self.site}: need 12 monthly states", n=len(self.tau))
+        for m, states in enumerate(self.tau):
+            for sp, arr in states.items():
+                if np.shape(arr) != (self.grid.n,):
+                    raise InputsError(
+                        f"site {self.site} month {m + 1} species {sp}: tau has shape {np.shape(arr)}, "
+                        f"grid has {self.grid.n} samples", month=m + 1)
+
+    def species(self) -> tuple[str, ...]:
+        return tuple(sp for sp in SPECIES if sp in self.tau[0])
+
+
+@dataclass(frozen=True)
+class SimulationInputs:
+    """Everything :func:`engine.sim.run_simulation` reads (no file access during a run).
+
+    Parameters
+    ----------
+    star_grid : LogGrid
+        Native grid of ``star_flux``.
+    star_flux : ndarray
+        Continuum-normalised, rotationally broadened stellar spectrum, star's rest
+        frame, vacuum.
+    true, mismatch : SiteTemplates
+        Telluric templates of the true site and of the mismatched ("K-profile") site.
+    pwv_samples_mm : tuple of 12 ndarrays
+        Measured PWV values of each calendar month at the true site, mm.
+    checksums : mapping
+        Data checksums (product id -> sha256) entering the cache key.
+    description : str
+        Where the inputs came from.
+    """
+
+    star_grid: LogGrid
+    star_flux: FloatArray
+    true: SiteTemplates
+    mismatch: SiteTemplates
+    pwv_samples_mm: tuple[FloatArray, ...]
+    checksums: Mapping[str, str] = field(default_factory=dict)
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if np.shape(self.star_flux) != (self.star_grid.n,):
+            raise InputsError("star_flux length differs from star_grid.n",
+                              n_flux=len(self.star_flux), n_grid=self.star_grid.n)
+        if len(self.pwv_samples_mm) != 12 or any(len(s) == 0 for s in self.pwv_samples_mm):
+            raise InputsError("need non-empty PWV samples for each of the 12 months")
+        for a in (self.true.grid, self.mismatch.grid):
+            if a.step != self.star_grid.step:
+                raise InputsError("star and telluric grids must share one step", step=a.step)
+
+    def check_covers(self, min_nm: float, max_nm: float, margin_km_s: float) -> None:
+        """Raise :class:`InputsError` unless every grid covers the range plus margins."""
+        f = math.exp(margin_km_s / C_KM_S)
+        lo, hi = min_nm / f, max_nm * f
+        for name, g in (("star", self.star_grid), ("true telluric", self.true.grid),
+                        ("mismatch telluric", self.mismatch.grid)):
+            if not g.contains(lo, hi):
+                raise InputsError(
+                    f"{name} grid covers {g.min_nm:.3f}-{g.max_nm:.3f} nm but the simulation needs "
+                    f"{lo:.3f}-{hi:.3f} nm (range plus {margin_km_s:.1f} km/s margins); "
+                    "build the inputs over a wider range",
+                    grid_min_nm=g.min_nm, grid_max_nm=g.max_nm, need_min_nm=lo, need_max_nm=hi,
+                )
+
+
+def input_margin_km_s(bc_amplitude_km_s: float, ccf_window_km_s: float,
+                      injected_rv_m_s: float = 0.0) -> float:
+    """Velocity margin the inputs need beyond the simulated range (km/s).
+
+    The stellar spectrum is shifted by up to ``|BC| + |v_inj|`` plus the search
+    window, the LSF kernel reaches 5-10 sigma (< 15 km/s at R >= 1000 is not
+    guaranteed, so low-R runs need wider inputs), and 10 km/s are kept spare.
+    """
+    return bc_amplitude_km_s + ccf_window_km_s + abs(injected_rv_m_s) / 1e3 + 20.0
+
+
+# --------------------------------------------------------------------------- analytic
+
+
+def gaussian_line_optical_depth(
+    grid: LogGrid, centers_nm: Sequence[float] | FloatArray, tau0: Sequence[float] | FloatArray,
+    fwhm_km_s: float | Sequence[float] | FloatArray,
+) -> FloatArray:
+    """Sum of Gaussian optical-depth profiles on a native grid.
+
+    ``tau(x) = sum_k tau0_k exp(-(x - x_k)^2 / (2 s_k^2))`` with ``x = ln lambda``,
+    ``s_k = fwhm_k / (c sqrt(8 ln 2))``; each line is evaluated within 6 s_k.
+    """
+    centers = np.atleast_1d(np.asarray(centers_nm, dtype=np.float64))
+    amp = np.broadcast_to(np.asarray(tau0, dtype=np.float64), centers.shape)
+    fw = np.broadcast_to(np.asarray(fwhm_km_s, dtype=np.float64), centers.shape)
+    out = np.zeros(grid.n)
+    if centers.size == 0:
+        return out
+    s = fw / (C_KM_S * math.sqrt(8.0 * math.log(2.0)))  # ln-lambda sigma
+    xc = np.log(centers) / grid.step - grid.start  # fractional sample index
+    half = int(np.ceil(6.0 * s.max() / grid.step)) + 1
+    offs = np.arange(-half, half + 1)
+    idx = np.floor(xc).astype(np.int64)[:, None] + offs[None, :]
+    u = (idx - xc[:, None]) * grid.step / s[:, None]
+    vals = amp[:, None] * np.exp(-0.5 * u * u)
+    ok = (idx >= 0) & (idx < grid.n)
+    np.add.at(out, idx[ok], vals[ok])
+    return out
+
+
+def _analytic_site(
+    site: str, grid: LogGrid, lines: Mapping[str, tuple[FloatArray, FloatArray]],
+    fwhm_km_s: float, column_scale: float, pwv_ref_mm: float,
+) -> SiteTemplates:
+    tau_month: dict[str, FloatArray] = {
+        sp: _readonly(gaussian_line_optical_depth(grid, c, column_scale * t, fwhm_km_s))
+        for sp, (c, t) in lines.items()
+    }
+    lat, lon, alt = site_position(site)
+    return SiteTemplates(site=site, grid=grid, tau=tuple(tau_month for _ in range(12)),
+                         pwv_ref_mm=(pwv_ref_mm,) * 12, latitude_deg=lat, longitude_deg=lon, altitude_m=alt)
+
+
+def analytic_inputs(
+    config: Any,
+    *,
+    seed: int = 0,
+    star_lines_per_nm: float = 1.0,
+    star_depth_max: float = 0.7,
+    star_fwhm_km_s: float = 4.0,
+    telluric_lines_per_nm: float = 0.2,
+    telluric_tau_max: float = 1.0,
+    telluric_fwhm_km_s: float = 1.5,
+    mismatch_fwhm_scale: float = 0.8,
+    mismatch_column_scale: float = 0.9,
+    species: Sequence[str] = ("h2o", "o2", "co2"),
+    star_lines: tuple[Sequence[float], Sequence[float]] | None = None,
+    telluric_lines: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None,
+    pwv_median_mm: float = 4.0,
+    pwv_ref_mm: float = 4.0,
+    n_pwv_samples: int = 200,
+    margin_km_s: float | None = None,
+) -> SimulationInputs:
+    """Small analytic star and telluric spectra made of Gaussian lines.
+
+    The star is ``S = exp(-sum_k tau_k g_k)`` with random line centres (uniform in
+    ln lambda at ``star_lines_per_nm`` lines/nm at 1 um, i.e. constant per velocity
+    interval), depths uniform in (0.02, ``star_depth_max``) and one FWHM (thermal +
+    rotation).  Each species gets random narrow lines (optical depths log-uniform
+    in (1e-3, ``telluric_tau_max``)); the mismatched site has the same line
+    positions with pressure widths scaled by ``mismatch_fwhm_scale`` (a higher,
+    thinner site) and columns by ``mismatch_column_scale``.  Explicit
+    ``star_lines=(centres_nm, depths)`` and ``telluric_lines={species: (centres_nm,
+    tau0)}`` replace the random draws (analytic tests).  Monthly PWV samples are
+    log-normal (sigma 0.5 dex-e) around a seasonal median peaking in August
+    (Kitt Peak monsoon).
+
+    Parameters
+    ----------
+    config : SimulationConfig
+        Range, sites and BC amplitude set the grids and margins.
+    seed : int
+        Seed of the line draws and PWV samples.
+    """
+    if margin_km_s is None:
+        margin_km_s = input_margin_km_s(config.bc_amplitude_km_s, config.ccf_window_km_s,
+                                        config.injected_rv_m_s) + 5.0
+    f = math.exp(margin_km_s / C_KM_S)
+    grid = LogGrid.covering(config.min_nm / f, config.max_nm * f, NATIVE_STEP)
+    rng = np.random.default_rng(seed)
+    lo, hi = grid.min_nm, grid.max_nm
+    span_v = C_KM_S * math.log(hi / lo)  # km/s
+
+    def draw_centres(per_nm_at_1um: float) -> FloatArray:
+        n = rng.poisson(per_nm_at_1um * span_v / C_KM_S * 1000.0)
+        return np.exp(rng.uniform(math.log(lo), math.log(hi), n))
+
+    if star_lines is None:
+        c = draw_centres(star_lines_per_nm)
+        d = rng.uniform(0.02, star_depth_max, c.size)
+    else:
+        c = np.asarray(star_lines[0], dtype=np.float64)
+        d = np.asarray(star_lines[1], dtype=np.float64)
+    tau_star = gaussian_line_optical_depth(grid, c, -np.log1p(-np.clip(d, 0.0, 0.999)), star_fwhm_km_s)
+    star = _readonly(np.exp(-tau_star))
+
+    if telluric_lines is None:
+        tl: dict[str, tuple[FloatArray, FloatArray]] = {}
+        for sp in species:
+            cc = draw_centres(telluric_lines_per_nm)
+            tl[sp] = (cc, np.exp(rng.uniform(math.log(1e-3), math.log(telluric_tau_max), cc.size)))
+    else:
+        tl = {sp: (np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+              for sp, (a, b) in telluric_lines.items()}
+    if not config.include_tellurics:
+        tl = {sp: (np.zeros(0), np.zeros(0)) for sp in tl}
+    true = _analytic_site(config.site, grid, tl, telluric_fwhm_km_s, 1.0, pwv_ref_mm)
+    mism = _analytic_site(config.mismatch_site, grid, tl, telluric_fwhm_km_s * mismatch_fwhm_scale,
+                          mismatch_column_scale, pwv_ref_mm)
+    months = np.arange(1, 13)
+    medians = pwv_median_mm * (1.0 + 0.6 * np.cos(2.0 * math.pi * (months - 8) / 12.0))
+    pwv = tuple(_readonly(m * np.exp(0.5 * rng.standard_normal(n_pwv_samples))) for m in medians)
+    return SimulationInputs(
+        star_grid=grid, star_flux=star, true=true, mismatch=mism, pwv_samples_mm=pwv,
+        checksums={"analytic": f"seed={seed},star={star_lines_per_nm},tell={telluric_lines_per_nm}"},
+        description=f"analytic Gaussian-line inputs (seed {seed}, {c.size} stellar lines)",
+    )
+
+
+# --------------------------------------------------------------------------- products
+
+
+def _relevant_products(config: Any) -> list[Any]:
+    from engine.data.products import all_products
+
+    tokens = {config.site, config.mismatch_site, config.star}
+    out = []
+    for p in all_products():
+        if p.group == "sites" or any(t in p.id for t in tokens):
+            out.append(p)
+    return out
+
+
+def data_checksums(config: Any, data: Any) -> dict[str, str]:
+    """sha256 of every built data product a configuration reads (from the sidecars).
+
+    Products of the ``sites`` group and every product whose id names the star or
+    one of the two sites are included; missing products are skipped (loading them
+    fails later with a message saying how to build them).
+    """
+    from engine.data.products import product_status
+
+    out: dict[str, str] = {}
+    for p in _relevant_products(config):
+        st = product_status(p, data)
+        if st.get("state") == "built" and st.get("sha256"):
+            out[p.id] = str(st["sha256"])
+    return out
+
+
+def _site_templates(data: Any, site: str, lo: float, hi: float, species: Sequence[str]) -> SiteTemplates:
+    from engine.atmosphere import load_telluric_state
+
+    states = [load_telluric_state(data, site, m, min_nm=lo, max_nm=hi) for m in range(1, 13)]
+    # common grid: intersection of the monthly grids
+    start = max(s.grid.start for s in states)
+    stop = min(s.grid.stop for s in states)
+    grid = LogGrid(start=start, n=stop - start, step=states[0].grid.step)
+    taus = []
+    for s in states:
+        sl = s.grid.slice_of(grid)
+        taus.append({sp: _readonly(np.asarray(s.tau[sp])[sl]) for sp in species if sp in s.tau})
+    lat, lon, alt = site_position(site)
+    return SiteTemplates(site=site, grid=grid, tau=tuple(taus),
+                         pwv_ref_mm=tuple(float(s.pwv_ref_mm) for s in states),
+                         latitude_deg=lat, longitude_deg=lon, altitude_m=alt)
+
+
+def load_inputs(config: Any, data: Any) -> SimulationInputs:
+    """Read the inputs of a configuration from the built data products.
+
+    Reads the star (``engine.stars.load_star``), twelve monthly telluric states of
+    both sites (``engine.atmosphere.load_telluric_state``) and the PWV climatology of
+    the true site (``engine.atmosphere.load_pwv_climatology``), over the simulated
+    range plus the velocity margins of :func:`input_margin_km_s`.
+
+    Raises
+    ------
+    engine.data.ProductError
+        A product is missing or stale (the message names the build command).
+    """
+    from engine.atmosphere import load_pwv_climatology
+    from engine.stars import load_star
+
+    margin = input_margin_km_s(config.bc_amplitude_km_s, config.ccf_window_km_s, config.injected_rv_m_s)
+    f = math.exp((margin + 2.0) / C_KM_S)
+    lo, hi = config.min_nm / f, config.max_nm * f
+    try:
+        from engine.stars.presets import STARS
+
+        preset: Any = STARS[config.star]
+    except (ImportError, KeyError):
+        preset = config.star
+    star = load_star(data, preset, min_nm=lo, max_nm=hi)
+    true = _site_templates(data, config.site, lo, hi, config.species)
+    mism = _site_templates(data, config.mismatch_site, lo, hi, config.species)
+    clim = load_pwv_climatology(data, config.site)
+    pwv = tuple(_readonly(np.asarray(clim.samples(m), dtype=np.float64)) for m in range(1, 13))
+    return SimulationInputs(
+        star_grid=star.grid, star_flux=_readonly(star.flux), true=true, mismatch=mism,
+        pwv_samples_mm=pwv, checksums=data_checksums(config, data),
+        description=f"data products in {getattr(data, 'root', data)}",
+    )

@@ -1,0 +1,192 @@
+"""Order geometry, the pixel grid, the LSF+sampling operator K, and sub-sample shifts.
+
+Orders
+------
+``n_orders`` orders of constant d(lambda)/lambda: edges ``geomspace(min_nm, max_nm,
+n_orders + 1)``.  An order's pixels are uniform in ``x = ln lambda`` with step
+``dp = 1 / (R s)`` (``s`` = pixels per FWHM, FWHM = lambda/R is ``1/R`` in x), centred
+in the order: ``p_j = x_lo + (j + 1/2) dp``.
+
+The operator K
+--------------
+"Gaussian LSF convolution at native resolution, then point sampling at the pixel
+centres" is linear, so for one order it is a sparse matrix ``K`` (pixels x native
+samples) with
+
+    K[j, i] = g((x_i - p_j) / sigma) / sum_i' g((x_i' - p_j) / sigma),   |x_i - p_j| <= T sigma,
+
+``g(u) = exp(-u^2/2)``, ``sigma = 1 / (R sqrt(8 ln 2))`` (FWHM = 1/R in x), truncated
+at ``T`` = ``lsf_truncation_sigma``: the rectangle-rule discretisation of the
+convolution integral (the native step is 0.28 sigma at R = 120k, so the rule is
+exact to ~1e-12 for band-limited inputs), renormalised so a flat continuum stays 1.
+One ``X @ K.T`` applies the LSF to every night at once.
+
+Sub-sample shifts
+-----------------
+The stellar spectrum is Doppler shifted on the native grid by a B-spline
+interpolant of order ``k`` (cardinal, uniform knots): with coefficients ``c`` from
+the exact interpolation prefilter (:func:`scipy.ndimage.spline_filter1d`),
+
+    S(i - delta) = sum_m c[i - J - m] beta_k(m - phi),   delta = J + phi, 0 <= phi < 1,
+
+``m = -(k-1)/2 .. (k+1)/2``.  The shift is exact at integer delta, C^(k-1) smooth in
+delta, and its derivative uses ``beta_k'`` (analytic Jacobians).  A shift of
+``delta`` samples is a velocity ``v = c tanh(delta h)`` (rapidity ``delta h``), so
+velocities compose exactly (relativistic addition).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.interpolate import BSpline
+
+from engine.constants import C_KM_S
+
+__all__ = [
+    "OrderGeometry",
+    "lsf_matrix",
+    "order_edges_nm",
+    "order_geometry",
+    "rapidity",
+    "shift_taps",
+    "shift_weights",
+    "velocity_from_rapidity",
+]
+
+FloatArray = NDArray[np.float64]
+
+FWHM_PER_SIGMA = math.sqrt(8.0 * math.log(2.0))
+
+
+def rapidity(v_km_s: FloatArray | float) -> FloatArray:
+    """Rapidity ``artanh(v/c)``: the ln-lambda shift of a Doppler velocity ``v``."""
+    return np.arctanh(np.asarray(v_km_s, dtype=np.float64) / C_KM_S)
+
+
+def velocity_from_rapidity(x: FloatArray | float) -> FloatArray:
+    """Velocity (km/s) of an ln-lambda shift ``x``: ``c tanh(x)``."""
+    return C_KM_S * np.tanh(np.asarray(x, dtype=np.float64))
+
+
+def order_edges_nm(min_nm: float, max_nm: float, n_orders: int) -> FloatArray:
+    """Order edges in geometric progression (constant d(lambda)/lambda), nm."""
+    return np.geomspace(min_nm, max_nm, n_orders + 1)
+
+
+@dataclass(frozen=True)
+class OrderGeometry:
+    """Pixel grid and native segment of one order.
+
+    Attributes
+    ----------
+    index : int
+        Order number (0 = bluest).
+    min_nm, max_nm : float
+        Order edges.
+    pixel_x : ndarray
+        Pixel centres, ``ln(lambda/nm)``.
+    seg_start, seg_n : int
+        Lattice index of the first native sample and number of native samples that
+        the LSF of the order's pixels reaches.
+    sigma_x : float
+        LSF sigma in ln lambda.
+    """
+
+    index: int
+    min_nm: float
+    max_nm: float
+    pixel_x: FloatArray
+    seg_start: int
+    seg_n: int
+    sigma_x: float
+
+    @property
+    def n_pix(self) -> int:
+        return int(self.pixel_x.size)
+
+    @property
+    def center_nm(self) -> float:
+        return math.sqrt(self.min_nm * self.max_nm)
+
+    def pixel_wavelength_nm(self) -> FloatArray:
+        return np.exp(self.pixel_x)
+
+
+def order_geometry(index: int, lo_nm: float, hi_nm: float, resolving_power: float, sampling: float,
+                   step: float, truncation_sigma: float) -> OrderGeometry:
+    """Pixel centres and the native segment of one order (see module notes)."""
+    x_lo, x_hi = math.log(lo_nm), math.log(hi_nm)
+    dp = 1.0 / (resolving_power * sampling)
+    n_pix = math.floor((x_hi - x_lo) / dp)
+    if n_pix < 8:
+        raise ValueError(f"order {index} ({lo_nm:.3f}-{hi_nm:.3f} nm) has only {n_pix} pixels")
+    pixel_x = x_lo + (np.arange(n_pix) + 0.5) * dp
+    sigma_x = 1.0 / (resolving_power * FWHM_PER_SIGMA)
+    reach = truncation_sigma * sigma_x
+    i0 = math.floor((pixel_x[0] - reach) / step) - 1
+    i1 = math.ceil((pixel_x[-1] + reach) / step) + 1
+    pixel_x.setflags(write=False)
+    return OrderGeometry(index, lo_nm, hi_nm, pixel_x, i0, i1 - i0 + 1, sigma_x)
+
+
+def lsf_matrix(geom: OrderGeometry, step: float, truncation_sigma: float) -> sp.csc_array:
+    """``K.T`` of one order as a CSC array (native samples x pixels).
+
+    Returned transposed so that ``X @ K.T`` maps a (nights, native) block to
+    (nights, pixels) without copies.
+    """
+    reach = truncation_sigma * geom.sigma_x
+    u0 = geom.pixel_x / step - geom.seg_start  # pixel centre in segment sample units
+    lo = np.ceil(u0 - reach / step).astype(np.int64)
+    width = int(np.max(np.floor(u0 + reach / step).astype(np.int64) - lo)) + 1
+    cols = lo[:, None] + np.arange(width)[None, :]
+    d = (cols - u0[:, None]) * step / geom.sigma_x
+    w = np.exp(-0.5 * d * d)
+    w[np.abs(d) > truncation_sigma] = 0.0
+    w /= w.sum(axis=1, keepdims=True)
+    rows = np.broadcast_to(np.arange(geom.n_pix)[:, None], cols.shape)
+    keep = w > 0.0
+    k = sp.csr_array((w[keep], (rows[keep], cols[keep])), shape=(geom.n_pix, geom.seg_n))
+    return k.T.tocsc()
+
+
+def shift_taps(order: int) -> NDArray[np.int64]:
+    """Tap offsets ``m`` of an order-``k`` cardinal B-spline shift."""
+    return np.arange(-(order - 1) // 2, (order + 1) // 2 + 1, dtype=np.int64)
+
+
+@lru_cache(maxsize=4)
+def _basis(order: int) -> tuple[BSpline, BSpline]:
+    half = (order + 1) / 2.0
+    b = BSpline.basis_element(np.arange(order + 2, dtype=np.float64) - half, extrapolate=False)
+    return b, b.derivative()
+
+
+def shift_weights(phi: FloatArray, order: int) -> tuple[FloatArray, FloatArray]:
+    """Weights ``beta_k(m - phi)`` and their phi-derivatives ``-beta_k'(m - phi)``.
+
+    Parameters
+    ----------
+    phi : ndarray
+        Fractional shifts in [0, 1), any shape ``(...)``.
+    order : int
+        B-spline order k (3 or 5).
+
+    Returns
+    -------
+    w, dw : ndarray, shape ``(..., k+1)``
+        ``S(i - J - phi) = sum_m w[..., m] c[i - J - m]`` and
+        ``d/dphi S = sum_m dw[..., m] c[i - J - m]``.
+    """
+    b, db = _basis(order)
+    u = shift_taps(order)[None, :] - np.asarray(phi, dtype=np.float64).reshape(-1, 1)
+    w = np.nan_to_num(b(u))
+    dw = -np.nan_to_num(db(u))
+    shape = (*np.shape(phi), u.shape[1])
+    return w.reshape(shape), dw.reshape(shape)

@@ -1,0 +1,284 @@
+"""Simulation results and the error budgets aggregated from them.
+
+A :class:`SimulationResult` holds per-order, per-night RV errors for every method
+plus per-order photon limits; any wavelength range's budget is a cheap
+aggregation (:func:`budget`):
+
+- orders in a range: those whose centre ``sqrt(lambda_lo lambda_hi)`` lies in
+  ``[min_nm, max_nm]`` (an order counts once, wholly, as in the studies' per-order
+  analysis);
+- nightly combined RV: ``v_n = sum_i w_i v_in / sum_i w_i`` over those orders with
+  ``w_i = 1 / (sigma_ph,i(SNR_w)^2 + RMS_i^2)``, ``sigma_ph,i(SNR) = sigma_ph,i(1) / SNR``
+  (SNR per pixel at the continuum) and ``RMS_i`` the order's telluric RMS for that
+  method (METHOD.md; SNR_w = 400 fiducial);
+- ``rms_m_s``: RMS of ``v_n`` over nights (about the mean by default, see
+  ``SimulationConfig.rms_about``);
+- ``p95_range_m_s``: width of the central 95% interval of ``v_n``, i.e. the 97.5th
+  minus the 2.5th percentile (linear interpolation, :func:`numpy.percentile`);
+- ``photon_limited_m_s``: ``(sum_i sigma_ph,i(SNR_ph)^-2)^(-1/2)`` at SNR_ph = 100.
+
+Nights where a method failed (NaN) are left out of that method's statistics.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from engine.sim.config import SimulationConfig
+from engine.sim.presets import WavelengthRange
+
+__all__ = [
+    "BudgetError",
+    "MethodBudget",
+    "RangeBudget",
+    "SimulationResult",
+    "budget",
+    "orders_in_range",
+    "residual_vs_depth",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+class BudgetError(ValueError):
+    """A budget request that the result cannot answer; names the offending input."""
+
+    def __init__(self, field: str, value: Any, message: str) -> None:
+        super().__init__(f"{field}={value!r}: {message}")
+        self.field = field
+        self.value = value
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """One simulated year: per-order, per-night RV errors for every method.
+
+    Attributes
+    ----------
+    config : SimulationConfig
+    key : str
+        Content address (:meth:`SimulationConfig.key` with the data checksums).
+    order_min_nm, order_max_nm, order_center_nm : ndarray (n_orders,)
+    photon_sigma_snr1_m_s : ndarray (n_orders,)
+        Photon-limited sigma at continuum SNR 1 per pixel; ``sigma(SNR) = value / SNR``.
+    night_day, night_month, airmass, pwv_mm, bc_km_s : ndarray (n_nights,)
+    rv_m_s : mapping method -> ndarray (n_nights, n_orders)
+        Measured minus injected RV, m/s.
+    extras : mapping name -> ndarray
+        ``max_telluric_depth`` (n_orders,), ``species_max_depth`` (n_orders, n_species),
+        ``photon_sigma_snr1_star_m_s`` / ``_T_m_s`` / ``_T2_m_s`` (n_orders,),
+        ``fitted__<method>`` (n_orders, n_species) bool, ``resid_depth_edges`` (51,),
+        ``resid_count`` (n_orders, 50), ``resid_sumsq__<method>`` (n_orders, 50),
+        ``pixels_per_order`` (n_orders,).
+    provenance : mapping
+        Engine version, data checksums, seed, timings, inputs description.
+    warnings : tuple of str
+    """
+
+    config: SimulationConfig
+    key: str
+    order_min_nm: FloatArray
+    order_max_nm: FloatArray
+    order_center_nm: FloatArray
+    photon_sigma_snr1_m_s: FloatArray
+    night_day: NDArray[np.int64]
+    night_month: NDArray[np.int64]
+    airmass: FloatArray
+    pwv_mm: FloatArray
+    bc_km_s: FloatArray
+    rv_m_s: Mapping[str, FloatArray]
+    extras: Mapping[str, NDArray[Any]] = field(default_factory=dict)
+    provenance: Mapping[str, Any] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def n_orders(self) -> int:
+        return int(self.order_center_nm.size)
+
+    @property
+    def n_nights(self) -> int:
+        return int(self.night_day.size)
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        return tuple(self.rv_m_s)
+
+    def _method(self, method: str) -> FloatArray:
+        if method not in self.rv_m_s:
+            raise BudgetError("method", method, f"not in this result; choose from {list(self.rv_m_s)}")
+        return self.rv_m_s[method]
+
+    def rms_m_s(self, method: str, *, about: str | None = None) -> FloatArray:
+        """Per-order RMS over nights of the RV error of ``method`` (m/s), NaN nights skipped.
+
+        ``about="mean"`` (default from the config): standard deviation;
+        ``"zero"``: root mean square of measured minus injected.
+        """
+        rv = self._method(method)
+        about = about or self.config.rms_about
+        return _rms(rv, about, axis=0)
+
+    def photon_sigma_m_s(self, snr: float) -> FloatArray:
+        """Per-order photon-limited sigma at continuum SNR ``snr`` per pixel (m/s)."""
+        if not snr > 0.0:
+            raise BudgetError("snr", snr, "must be > 0 (SNR per pixel at the continuum)")
+        return self.photon_sigma_snr1_m_s / snr
+
+
+def _rms(x: FloatArray, about: str, axis: int = 0) -> FloatArray:
+    ok = np.isfinite(x)
+    n = ok.sum(axis=axis)
+    xz = np.where(ok, x, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if about == "zero":
+            return np.sqrt((xz * xz).sum(axis=axis) / n)
+        mean = xz.sum(axis=axis) / n
+        d = np.where(ok, x - np.expand_dims(mean, axis), 0.0)
+        return np.sqrt((d * d).sum(axis=axis) / n)
+
+
+@dataclass(frozen=True)
+class MethodBudget:
+    """A range's telluric RV error for one method (m/s)."""
+
+    rms_m_s: float
+    p95_range_m_s: float
+
+
+@dataclass(frozen=True)
+class RangeBudget:
+    """The budget of one wavelength range.
+
+    Attributes
+    ----------
+    name, min_nm, max_nm : range identity
+    n_orders : int
+        Orders whose centre lies in the range.
+    photon_limited_m_s : float
+        Photon limit of those orders combined at ``snr_photon``.
+    methods : mapping method -> MethodBudget
+    nightly_rv_m_s : mapping method -> ndarray (n_nights,)
+        The weighted nightly RVs.
+    """
+
+    name: str
+    min_nm: float
+    max_nm: float
+    n_orders: int
+    photon_limited_m_s: float
+    methods: Mapping[str, MethodBudget]
+    nightly_rv_m_s: Mapping[str, FloatArray]
+
+
+def orders_in_range(result: SimulationResult, min_nm: float, max_nm: float) -> NDArray[np.intp]:
+    """Indices of the orders whose centre lies in ``[min_nm, max_nm]``."""
+    c = result.order_center_nm
+    return np.flatnonzero((c >= min_nm) & (c <= max_nm))
+
+
+def budget(
+    result: SimulationResult,
+    ranges: Sequence[WavelengthRange],
+    *,
+    snr_photon: float = 100.0,
+    snr_weights: float = 400.0,
+    methods: Sequence[str] | None = None,
+) -> list[RangeBudget]:
+    """Error budgets of wavelength ranges from a simulation result (see module notes).
+
+    Parameters
+    ----------
+    result : SimulationResult
+    ranges : sequence of WavelengthRange
+    snr_photon : float
+        Continuum SNR per pixel of the reported photon limit (fiducial 100).
+    snr_weights : float
+        Continuum SNR per pixel of the photon term in the order weights (fiducial 400).
+    methods : sequence of str, optional
+        Subset of the result's methods (default all).
+
+    Returns
+    -------
+    list of RangeBudget
+        One per range, in order.  A range holding no order centre gets
+        ``n_orders = 0`` and NaN figures.
+
+    Raises
+    ------
+    BudgetError
+        Non-positive SNR or a method the result lacks.
+    """
+    if not snr_photon > 0.0:
+        raise BudgetError("snr_photon", snr_photon, "must be > 0 (SNR per pixel)")
+    if not snr_weights > 0.0:
+        raise BudgetError("snr_weights", snr_weights, "must be > 0 (SNR per pixel)")
+    names = tuple(methods) if methods is not None else result.methods
+    for m in names:
+        result._method(m)
+    sig_w2 = (result.photon_sigma_snr1_m_s / snr_weights) ** 2
+    sig_p = result.photon_sigma_snr1_m_s / snr_photon
+    rms = {m: result.rms_m_s(m) for m in names}
+    about = result.config.rms_about
+    out: list[RangeBudget] = []
+    for r in ranges:
+        idx = orders_in_range(result, r.min_nm, r.max_nm)
+        mb: dict[str, MethodBudget] = {}
+        nightly: dict[str, FloatArray] = {}
+        if idx.size == 0:
+            for m in names:
+                mb[m] = MethodBudget(math.nan, math.nan)
+                nightly[m] = np.full(result.n_nights, np.nan)
+            out.append(RangeBudget(r.id, r.min_nm, r.max_nm, 0, math.nan, mb, nightly))
+            continue
+        with np.errstate(divide="ignore"):
+            photon = float(1.0 / math.sqrt(float(np.sum(1.0 / sig_p[idx] ** 2))))
+        for m in names:
+            rv = result.rv_m_s[m][:, idx]
+            rm = np.nan_to_num(rms[m][idx], nan=np.inf)
+            w = 1.0 / (sig_w2[idx] + rm * rm)
+            ok = np.isfinite(rv)
+            ww = np.where(ok, w[None, :], 0.0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                v = np.where(ok, rv, 0.0) @ w / ww.sum(axis=1) if np.all(ok) else \
+                    (np.where(ok, rv, 0.0) * ww).sum(axis=1) / ww.sum(axis=1)
+            v.setflags(write=False)
+            nightly[m] = v
+            fin = v[np.isfinite(v)]
+            if fin.size == 0:
+                mb[m] = MethodBudget(math.nan, math.nan)
+                continue
+            lo, hi = np.percentile(fin, [2.5, 97.5])
+            mb[m] = MethodBudget(float(_rms(fin, about)), float(hi - lo))
+        out.append(RangeBudget(r.id, r.min_nm, r.max_nm, int(idx.size), photon, mb, nightly))
+    return out
+
+
+def residual_vs_depth(result: SimulationResult, method: str = "forward_model_mismatch",
+                      min_nm: float | None = None, max_nm: float | None = None
+                      ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Forward-model flux residual RMS per bin of telluric depth (figure 8).
+
+    Returns
+    -------
+    centers, rms, count : ndarray (50,)
+        Bin centres of the true LSF-convolved telluric depth ``1 - K T``, the RMS of
+        the flux residual (data minus best-fit model, continuum units) of all pixels
+        and nights in the bin, and the number of pixel-nights (NaN RMS where empty).
+    """
+    key = f"resid_sumsq__{method}"
+    if key not in result.extras:
+        raise BudgetError("method", method, "no forward-model residuals for it in this result")
+    sel = slice(None) if min_nm is None and max_nm is None else orders_in_range(
+        result, min_nm if min_nm is not None else 0.0, max_nm if max_nm is not None else np.inf)
+    s = np.asarray(result.extras[key])[sel].sum(axis=0)
+    n = np.asarray(result.extras["resid_count"])[sel].sum(axis=0)
+    e = np.asarray(result.extras["resid_depth_edges"])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.where(n > 0, np.sqrt(s / np.where(n > 0, n, 1.0)), np.nan)
+    return 0.5 * (e[1:] + e[:-1]), rms, n

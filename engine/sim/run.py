@@ -1,0 +1,218 @@
+"""Run a simulation: nights, per-order tasks (process pool), assembly of the result."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import spline_filter1d
+
+from engine._version import __version__
+from engine.constants import C_KM_S
+from engine.sim.config import SimulationConfig
+from engine.sim.core import N_DEPTH_BINS, OrderResult, OrderTask, run_order
+from engine.sim.inputs import SimulationInputs, SiteTemplates, input_margin_km_s
+from engine.sim.nights import STREAMS, Nights, make_nights
+from engine.sim.orders import order_edges_nm, order_geometry, rapidity, shift_taps
+from engine.sim.result import SimulationResult
+
+__all__ = ["Progress", "build_tasks", "run_simulation"]
+
+#: progress(stage, fraction 0..1, message)
+Progress = Callable[[str, float, str], None]
+
+FloatArray = NDArray[np.float64]
+
+
+def _scales(nights: Nights, site: SiteTemplates, species: tuple[str, ...]) -> FloatArray:
+    """``a_ns``: airmass for dry species, airmass x PWV / PWV_ref(month) for water."""
+    a = np.repeat(nights.airmass[:, None], len(species), axis=1)
+    if "h2o" in species:
+        ref = np.asarray(site.pwv_ref_mm)[nights.month - 1]
+        a[:, species.index("h2o")] *= nights.pwv_mm / ref
+    return a
+
+
+def _tau_block(site: SiteTemplates, species: tuple[str, ...], start: int, n: int) -> FloatArray:
+    """(12, n_species, n) optical depths of a native segment (zeros for absent species)."""
+    sl = slice(start - site.grid.start, start - site.grid.start + n)
+    if sl.start < 0 or sl.stop > site.grid.n:
+        raise ValueError(f"telluric grid of {site.site} does not cover native samples {start}..{start + n}")
+    out = np.zeros((12, len(species), n))
+    for m in range(12):
+        for k, sp in enumerate(species):
+            arr = site.tau[m].get(sp)
+            if arr is not None:
+                out[m, k] = arr[sl]
+    return out
+
+
+def build_tasks(config: SimulationConfig, inputs: SimulationInputs, nights: Nights) -> Iterator[OrderTask]:
+    """The per-order tasks of a simulation, lazily (each holds only its order's arrays)."""
+    h = inputs.star_grid.step
+    species = tuple(config.species)
+    scale_t = _scales(nights, inputs.true, species)
+    scale_m = _scales(nights, inputs.mismatch, species)
+    rap_inj = float(rapidity(config.injected_rv_m_s / 1e3))
+    rap_bc = rapidity(nights.bc_km_s)
+    delta_bc = rap_bc / h
+    delta_obs = (rap_inj + rap_bc) / h
+    delta_center = delta_obs.copy()  # BC plus the known systemic velocity
+    window = config.ccf_window_km_s / (C_KM_S * h)
+    coef_full = spline_filter1d(np.asarray(inputs.star_flux, dtype=np.float64),
+                                order=config.shift_spline_order, mode="mirror")
+    taps = shift_taps(config.shift_spline_order)
+    edges = order_edges_nm(config.min_nm, config.max_nm, config.n_orders)
+    pad = 8
+    d_rest = rap_inj / h  # the photon limit uses the star without BC
+    j_lo = math.floor(min(delta_center.min() - window, d_rest)) - pad
+    j_hi = math.ceil(max(delta_center.max() + window, d_rest)) + pad
+    for i in range(config.n_orders):
+        geom = order_geometry(i, float(edges[i]), float(edges[i + 1]), config.resolving_power,
+                              config.sampling_px_per_resel, h, config.lsf_truncation_sigma)
+        c0 = geom.seg_start - j_hi - int(taps.max()) - pad
+        c1 = geom.seg_start + geom.seg_n - j_lo - int(taps.min()) + pad
+        s0 = c0 - inputs.star_grid.start
+        s1 = c1 - inputs.star_grid.start
+        if s0 < 0 or s1 > inputs.star_grid.n:
+            raise ValueError(f"order {i}: the stellar grid does not reach the shifted order; "
+                             "widen the inputs")
+        yield OrderTask(
+            geom=geom, step=h, spline_order=config.shift_spline_order,
+            truncation_sigma=config.lsf_truncation_sigma, coef_start=c0,
+            coef=np.ascontiguousarray(coef_full[s0:s1]), species=species,
+            tau_true=_tau_block(inputs.true, species, geom.seg_start, geom.seg_n),
+            tau_mismatch=_tau_block(inputs.mismatch, species, geom.seg_start, geom.seg_n),
+            scale_true=scale_t, scale_mismatch=scale_m, month=np.asarray(nights.month),
+            delta_obs=delta_obs, delta_bc=delta_bc, delta_center=delta_center,
+            rapidity_injected=rap_inj, window_samples=window, methods=tuple(config.methods),
+            microtelluric_depth=config.microtelluric_depth, fit_microtellurics=config.fit_microtellurics,
+            fm_max_iter=config.fm_max_iter, noise_snr=config.photon_noise_snr,
+            noise_seed=(int(config.seed), STREAMS["noise"], i),
+        )
+
+
+def _map_orders(tasks: Iterator[OrderTask], n: int, workers: int,
+                progress: Progress | None) -> list[OrderResult]:
+    results: list[OrderResult] = []
+
+    def report(k: int) -> None:
+        if progress is not None:
+            progress("orders", k / n, f"{k}/{n} orders")
+
+    report(0)
+    if workers <= 1:
+        for t in tasks:
+            results.append(run_order(t))
+            report(len(results))
+        return results
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        pending: set[Future[OrderResult]] = set()
+        for t in tasks:
+            pending.add(pool.submit(run_order, t))
+            if len(pending) >= 2 * workers:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                results.extend(f.result() for f in done)
+                report(len(results))
+        for f in pending:
+            results.append(f.result())
+            report(len(results))
+    return results
+
+
+def run_simulation(
+    config: SimulationConfig,
+    inputs: SimulationInputs,
+    *,
+    progress: Progress | None = None,
+    workers: int = 1,
+) -> SimulationResult:
+    """Simulate a year of nightly observations and measure RVs with every method.
+
+    Parameters
+    ----------
+    config : SimulationConfig
+        The physics.
+    inputs : SimulationInputs
+        Star, telluric templates and PWV climatology (:func:`load_inputs` or
+        :func:`analytic_inputs`).
+    progress : callable, optional
+        ``progress(stage, fraction, message)``; stages ``"nights"``, ``"orders"``, ``"assemble"``.
+    workers : int
+        Processes running the per-order tasks (1: in this process).  An execution
+        knob: it never changes the result (bit-identical) nor the cache key.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    engine.sim.inputs.InputsError
+        The inputs do not cover the range plus the velocity margins.
+    """
+    t0 = time.perf_counter()
+    if workers < 1:
+        raise ValueError(f"workers={workers}: must be >= 1")
+    workers = min(workers, os.cpu_count() or 1, config.n_orders)
+    inputs.check_covers(config.min_nm, config.max_nm,
+                        input_margin_km_s(config.bc_amplitude_km_s, config.ccf_window_km_s,
+                                          config.injected_rv_m_s) - 10.0)
+    if progress:
+        progress("nights", 0.0, f"{config.n_nights} nights")
+    nights = make_nights(config, inputs)
+    tasks = build_tasks(config, inputs, nights)
+    results = sorted(_map_orders(tasks, config.n_orders, workers, progress), key=lambda r: r.index)
+    if progress:
+        progress("assemble", 1.0, "assembling result")
+    edges = order_edges_nm(config.min_nm, config.max_nm, config.n_orders)
+    lo, hi = edges[:-1].copy(), edges[1:].copy()
+    center = np.sqrt(lo * hi)
+    rv = {m: np.stack([r.rv_m_s[m] for r in results], axis=1) for m in config.methods}
+    ph = {w: np.array([r.photon_sigma_snr1_m_s[w] for r in results]) for w in ("none", "T", "T2")}
+    extras: dict[str, NDArray[Any]] = {
+        "max_telluric_depth": np.array([r.max_depth for r in results]),
+        "species_max_depth": np.stack([r.species_max_depth for r in results]),
+        "photon_sigma_snr1_star_m_s": ph["none"],
+        "photon_sigma_snr1_T_m_s": ph["T"],
+        "photon_sigma_snr1_T2_m_s": ph["T2"],
+        "resid_depth_edges": np.linspace(0.0, 1.0, N_DEPTH_BINS + 1),
+        "resid_count": np.stack([r.resid_count for r in results]),
+        "hour_angle_h": np.asarray(nights.hour_angle_h),
+    }
+    for m in ("forward_model", "forward_model_mismatch"):
+        if m in config.methods:
+            extras[f"resid_sumsq__{m}"] = np.stack([r.resid_sumsq[m] for r in results])
+            extras[f"fitted__{m}"] = np.stack([r.fitted[m] for r in results])
+            extras[f"fm_iterations__{m}"] = np.array([r.fm_iterations[m] for r in results])
+    warn = tuple(w for r in results for w in r.warnings)
+    provenance = {
+        "engine_version": __version__,
+        "data": dict(inputs.checksums),
+        "inputs": inputs.description,
+        "seed": int(config.seed),
+        "random_streams": dict(STREAMS),
+        "frame": "detector fixed in the observatory frame; star shifted by rapidity(v_inj) + rapidity(BC)",
+        "species": list(config.species),
+        "wall_s": round(time.perf_counter() - t0, 3),
+        "workers": workers,
+    }
+    key = config.key(inputs.checksums)
+    arrays: list[NDArray[Any]] = [lo, hi, center, ph[config.photon_telluric_weighting], *rv.values(),
+                                  *extras.values()]
+    for a in arrays:
+        a.setflags(write=False)
+    return SimulationResult(
+        config=config, key=key, order_min_nm=lo, order_max_nm=hi, order_center_nm=center,
+        photon_sigma_snr1_m_s=ph[config.photon_telluric_weighting],
+        night_day=np.asarray(nights.day), night_month=np.asarray(nights.month),
+        airmass=np.asarray(nights.airmass), pwv_mm=np.asarray(nights.pwv_mm),
+        bc_km_s=np.asarray(nights.bc_km_s), rv_m_s=rv, extras=extras, provenance=provenance,
+        warnings=warn,
+    )
