@@ -178,7 +178,29 @@ def plan_budget(request: BudgetRequest, limits: Limits | None = None) -> BudgetP
             limit={"name": "max_nm", "value": request.coverage.max_nm, "limit": limits.max_nm},
         )
     config = _config(request)
-    return BudgetPlan(request=request, config=config, ranges=_ranges(request), methods=request.method_ids())
+    ranges = _ranges(request)
+    _check_orders(request, config, ranges)
+    return BudgetPlan(request=request, config=config, ranges=ranges, methods=request.method_ids())
+
+
+def _check_orders(request: BudgetRequest, config: Any, ranges: tuple[Any, ...]) -> None:
+    """Every explicit range must hold at least one order centre (``engine.sim.budget`` rule)."""
+    if request.ranges is None:
+        return
+    import numpy as np
+
+    from engine.sim.orders import order_edges_nm
+
+    edges = np.asarray(order_edges_nm(config.min_nm, config.max_nm, config.n_orders))
+    centres = np.sqrt(edges[:-1] * edges[1:])
+    for i, wr in enumerate(ranges):
+        if not np.any((centres >= wr.min_nm) & (centres <= wr.max_nm)):
+            raise InvalidRequest(
+                f"ranges.{i}",
+                f"{wr.id} ({wr.min_nm:g}-{wr.max_nm:g} nm) holds no order centre of the "
+                f"{config.n_orders} orders over {config.min_nm:g}-{config.max_nm:g} nm; widen it or "
+                "raise coverage.n_orders",
+            )
 
 
 def _finite(x: float) -> float | None:

@@ -296,6 +296,8 @@ class JobManager:
         self._inflight: dict[str, tuple[Future[str], SimulationTask]] = {}
         self._executor = self._new_executor()
         self._closed = False
+        #: computations submitted so far (single flight: one per key while in flight)
+        self.computations = 0
 
     def _new_executor(self) -> ProcessPoolExecutor:
         # spawn: never fork a process that runs an event loop and threads
@@ -326,6 +328,7 @@ class JobManager:
             self._executor = self._new_executor()
             future = self._executor.submit(compute_simulation, task)
         self._inflight[task.sim_key] = (future, task)
+        self.computations += 1
         future.add_done_callback(lambda f, key=task.sim_key: self._done(key, f))
 
     def _done(self, sim_key: str, future: Future[str]) -> None:

@@ -155,6 +155,13 @@ class ServiceState:
         self.jobs.close("the service shut down while this job ran; POST the budget again to recompute it")
 
     # -- simulations -------------------------------------------------------------------------
+    def known_key(self, plan: BudgetPlan) -> str | None:
+        """The memoised key of the plan's simulation, or ``None`` (no I/O: the fast path)."""
+        hit = self._keys.get(plan.config)
+        if hit is not None and time.monotonic() - hit[1] < self._key_ttl_s:
+            return str(hit[0])
+        return None
+
     def simulation_key(self, plan: BudgetPlan) -> str:
         """The content key of the plan's simulation (memoised for a few seconds per config)."""
         now = time.monotonic()
@@ -170,13 +177,21 @@ class ServiceState:
         hit = self._results.get(key)
         if hit is not None:
             return hit
+        if not self.has_result(key):
+            return None
         result = self.cache.get(key)
         if result is not None:
             self._results.put(key, result)
         return result
 
     def has_result(self, key: str) -> bool:
-        return self._results.get(key) is not None or self.cache.contains(key)
+        """Whether ``key`` is cached (``False`` for strings that are not simulation keys)."""
+        if self._results.get(key) is not None:
+            return True
+        try:
+            return self.cache.contains(key)
+        except ValueError:  # not a key (the cache validates: hex digits only)
+            return False
 
     def budget_bytes(self, key: str, plan: BudgetPlan) -> bytes | None:
         """The serialised budget when the simulation is cached, else ``None`` (blocking I/O)."""

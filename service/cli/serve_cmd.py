@@ -19,6 +19,8 @@ def register(sub: Any) -> None:
         default=None,
         help="simulation worker processes (default TELLURIC_RV_WORKERS or 1)",
     )
+    p.add_argument("--analytic-inputs", action="store_true",
+                   help="demo mode: analytic Gaussian-line spectra instead of the data products")
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     p.set_defaults(func=cmd_serve)
 

@@ -48,6 +48,11 @@ def register(sub: Any) -> None:
         help="range to report (repeatable; default every preset inside the coverage)",
     )
     p.add_argument("--json", action="store_true", help="print the budget object of POST /v1/budgets")
+    p.add_argument(
+        "--analytic-inputs",
+        action="store_true",
+        help="demo mode: analytic Gaussian-line spectra instead of the data products",
+    )
     p.set_defaults(func=cmd_simulate)
 
 
@@ -127,7 +132,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     data = get_data_dir()
     bars = ProgressBars(disable=None)
     try:
-        result = simulate(plan.config, data, cache=ResultCache(data.cache / "simulations"), progress=bars)
+        inputs = None
+        if args.analytic_inputs:
+            from service.analytic import AnalyticInputsLoader
+
+            inputs = AnalyticInputsLoader()(plan.config, data)
+        cache = ResultCache(data.cache / "simulations")
+        result = simulate(plan.config, data, cache=cache, progress=bars, inputs=inputs)
     except ProductError as exc:
         bars.close()
         print(f"error: {exc}", file=sys.stderr)

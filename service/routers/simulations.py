@@ -225,18 +225,18 @@ async def get_nights(
     simulation_id: str,
     request: Request,
     svc: StateDep,
-    range: Annotated[
+    range_spec: Annotated[
         str | None,
-        Query(max_length=64, description="instrument, band or 'min-max' nm: weighted nightly RV over it"),
+        Query(alias="range", max_length=64, description="instrument, band or 'min-max' nm (weighted RV)"),
     ] = None,
     order: Annotated[int | None, Query(ge=0, description="one order's nightly RVs instead")] = None,
     fmt: FormatQ = None,
 ) -> Response:
     """Per-night airmass, PWV, BC and RV per method (weighted over a range, or one order)."""
     result = await run_in_threadpool(_result, svc, simulation_id)
-    if range is not None and order is not None:
+    if range_spec is not None and order is not None:
         raise InvalidRequest("order", "give either range or order, not both")
-    name, lo, hi, rv = await run_in_threadpool(_nightly, result, range, order)
+    name, lo, hi, rv = await run_in_threadpool(_nightly, result, range_spec, order)
     methods = list(rv)
     cols = (result.night_day, result.night_month, result.airmass, result.pwv_mm, result.bc_km_s)
     if wants_csv(request, fmt):

@@ -1,0 +1,52 @@
+# syntax=docker/dockerfile:1
+# telluric-RV budget service.
+#   docker build -t telluric-rv .
+#   docker run --rm -v telluric-data:/data telluric-rv telluric-rv data build   # once: fetch + build products
+#   docker run --rm -p 8000:8000 -v telluric-data:/data telluric-rv
+# Stage 1 builds a virtual environment with the package; stage 2 is a slim runtime
+# that copies only that environment and runs as an unprivileged user.
+
+ARG PYTHON_VERSION=3.11
+
+FROM python:${PYTHON_VERSION}-slim AS builder
+ENV PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PYTHONDONTWRITEBYTECODE=1
+RUN python -m venv /opt/venv
+ENV PATH=/opt/venv/bin:$PATH
+WORKDIR /src
+# dependencies first (cache layer), then the sources
+COPY pyproject.toml README.md ./
+COPY engine/_version.py engine/_version.py
+RUN python - <<'PY'
+import subprocess, sys, tomllib
+deps = tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]
+subprocess.check_call([sys.executable, "-m", "pip", "install", *deps])
+PY
+COPY engine engine
+COPY service service
+COPY api_schemas api_schemas
+COPY client client
+RUN pip install --no-deps . && python -m compileall -q /opt/venv/lib
+
+FROM python:${PYTHON_VERSION}-slim AS runtime
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    TELLURIC_RV_DATA=/data \
+    TELLURIC_RV_WORKERS=1 \
+    MPLBACKEND=Agg \
+    MPLCONFIGDIR=/tmp/matplotlib
+RUN groupadd --system --gid 10001 telluric \
+ && useradd --system --uid 10001 --gid telluric --home-dir /home/telluric --create-home telluric \
+ && mkdir -p /data \
+ && chown telluric:telluric /data
+COPY --from=builder /opt/venv /opt/venv
+USER telluric:telluric
+WORKDIR /home/telluric
+# data products, the result cache and the job database live here (TELLURIC_RV_DATA)
+VOLUME ["/data"]
+EXPOSE 8000
+HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
+    CMD ["python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4).status == 200 else 1)"]
+CMD ["uvicorn", "--factory", "service.app:create_app", "--host", "0.0.0.0", "--port", "8000", "--no-access-log"]

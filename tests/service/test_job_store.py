@@ -1,0 +1,74 @@
+"""The SQLite job store: life cycle, progress shared by key, cancellation, crash recovery."""
+
+from __future__ import annotations
+
+import multiprocessing
+import sqlite3
+from pathlib import Path
+
+from service.jobs import JobStore
+
+
+def _report_from_child(db: str, key: str) -> None:
+    JobStore(Path(db)).report(key, "nights", 0.5, "night 5/10")
+
+
+def test_life_cycle_and_progress_shared_by_key(tmp_path: Path) -> None:
+    store = JobStore(tmp_path / "jobs.sqlite3")
+    a = store.create("k1", {"star": "M2V"})
+    b = store.create("k1", {"star": "M2V", "ranges": [{"preset": "J"}]})
+    other = store.create("k2", {})
+    assert a.state == b.state == "queued" and a.job_id != b.job_id and a.progress == 0.0
+    assert store.live_count("k1") == 2
+    assert store.report("k1", "orders", 0.25, "order 3/12") == 2
+    assert store.report("k1", "orders", 0.10, "late, smaller report") == 2
+    got = store.get(a.job_id)
+    assert got is not None and got.state == "running" and got.stage == "orders"
+    assert got.progress == 0.25  # progress never goes backwards
+    assert store.get(other.job_id).state == "queued"  # type: ignore[union-attr]
+    assert store.finish("k1", "done") == 2
+    done = store.get(b.job_id)
+    assert done is not None and done.state == "done" and done.progress == 1.0
+    assert done.request == {"star": "M2V", "ranges": [{"preset": "J"}]}
+    assert store.finish("k1", "failed") == 0  # finished jobs stay finished
+
+
+def test_cancel_one_job_keeps_the_other_live(tmp_path: Path) -> None:
+    store = JobStore(tmp_path / "jobs.sqlite3")
+    a, b = store.create("k", {}), store.create("k", {})
+    c = store.cancel(a.job_id, "user asked")
+    assert c is not None and c.state == "cancelled" and c.problem and c.problem["detail"] == "user asked"
+    assert store.live_count("k") == 1
+    assert store.report("k", "x", 0.5, "") == 1
+    assert store.get(b.job_id).state == "running"  # type: ignore[union-attr]
+    assert store.cancel("no-such-job", "x") is None
+
+
+def test_survives_restart_and_reports_interrupted_jobs(tmp_path: Path) -> None:
+    db = tmp_path / "jobs.sqlite3"
+    store = JobStore(db)
+    running, finished = store.create("k", {}), store.create("k2", {})
+    store.report("k", "nights", 0.4, "")
+    store.finish("k2", "done")
+    del store  # the process dies
+    reopened = JobStore(db)
+    assert reopened.fail_interrupted("service restarted") == 1
+    r = reopened.get(running.job_id)
+    assert r is not None and r.state == "failed" and r.progress == 0.4
+    assert r.problem is not None and "restarted" in r.problem["detail"]
+    assert reopened.get(finished.job_id).state == "done"  # type: ignore[union-attr]
+
+
+def test_progress_from_another_process(tmp_path: Path) -> None:
+    db = tmp_path / "jobs.sqlite3"
+    store = JobStore(db)
+    job = store.create("k", {})
+    ctx = multiprocessing.get_context("spawn")
+    p = ctx.Process(target=_report_from_child, args=(str(db), "k"))
+    p.start()
+    p.join(60)
+    assert p.exitcode == 0
+    got = store.get(job.job_id)
+    assert got is not None and (got.stage, got.progress, got.message) == ("nights", 0.5, "night 5/10")
+    mode = sqlite3.connect(db).execute("PRAGMA journal_mode").fetchone()[0]
+    assert mode == "wal"
