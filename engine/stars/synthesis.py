@@ -1,0 +1,357 @@
+"""LTE spectral synthesis with SME over interpolated MARCS atmospheres, in cached segments.
+
+Physics: SME (Valenti & Piskunov 1996, A&AS 118, 595; Piskunov & Valenti 2017,
+A&A 597, A16; package ``pysme-astro``) solves LTE radiative transfer with its own
+molecular-equilibrium equation of state at 7 disk angles and integrates the
+disk flux.  Atmosphere: MARCS (Gustafsson et al. 2008) interpolated at fixed
+Rosseland depth (:mod:`engine.stars.marcs`).  Lines: linemake atoms and molecules
+(TiO, H2O, FeH, CO, CN, OH, CH, NH, SiH, SiO, C2, HCl, HF), hydrogen dropped
+(:mod:`engine.stars.linemake`).  Solar abundance pattern: Grevesse et al. (2007),
+the one MARCS used, scaled by [M/H].
+
+Grid: the spectrum is computed on an anchored :class:`~engine.grid.LogGrid` of step
+``synth_step`` (default 2e-6, i.e. R_sampling = 500,000, every other native sample),
+so resampling onto the native grid (step 1e-6) is exact at the shared samples and a
+cubic spline between them.
+
+Segments: the range is cut into blocks of ``segment_ln_width`` in ln(lambda),
+aligned on a lattice independent of the requested range, each synthesised with the
+lines within ``line_margin_nm`` beyond its edges (the overlap: wings of strong
+lines outside a segment still reach into it).  Every finished segment is written
+atomically to ``<cache_dir>/<key>/<i0>_<i1>.npz`` (key: stellar parameters, line
+and atmosphere pins, synthesis settings), so an interrupted build resumes where it
+stopped, and later requests reuse them.  Segments run in a process pool
+(``workers``, default 2); each worker process points SME's configuration folder
+(``~/.sme`` by default) at ``<cache_dir>/sme_home`` and feeds SME an *embedded*
+atmosphere, so SME never tries to download atmosphere, NLTE or H-profile files.
+
+If ``pysme`` is not installable (only CPython 3.11 x86-64 wheels exist),
+:class:`SynthesisUnavailable` says so and points to the PHOENIX or user-file sources.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from engine.grid import LogGrid
+from engine.stars.linemake import LIST_FILES, LineArrays, read_linemake
+from engine.stars.marcs import MarcsGrid, MarcsModel, interpolate_model
+
+__all__ = [
+    "SynthesisSettings",
+    "SynthesisUnavailable",
+    "SyntheticSpectrum",
+    "plan_segments",
+    "sme_available",
+    "synthesize",
+    "synthesize_segment",
+]
+
+Progress = Callable[[float, str], None]
+SYNTHESIS_VERSION = "1"  # bump when the physics of a segment changes (invalidates caches)
+
+
+class SynthesisUnavailable(RuntimeError):
+    """SME (``pysme-astro``) cannot be imported on this platform."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(
+            "spectral synthesis needs pysme-astro (CPython 3.11, Linux x86-64 wheels only): "
+            f"{detail}. Install it with `pip install pysme-astro==1.2.0`, or use the PHOENIX "
+            "or user-file stellar sources instead."
+        )
+        self.detail = detail
+
+
+def sme_available() -> bool:
+    """Whether ``pysme`` can be imported (without importing it here)."""
+    import importlib.util
+
+    return importlib.util.find_spec("pysme") is not None
+
+
+@dataclass(frozen=True)
+class SynthesisSettings:
+    """Execution-independent settings of one synthesis (all enter the cache key).
+
+    Parameters
+    ----------
+    synth_step : float
+        ln(lambda) step of the synthesis grid (2e-6: R_sampling = 500,000).
+    segment_ln_width : float
+        Width of one segment in ln(lambda) (0.01: 3.5 nm at 350 nm, 25 nm at 2.5 um);
+        short enough to balance the pool, long enough that line-margin overhead is small.
+    line_margin_nm : float
+        Lines within this distance outside a segment are included (wings of strong
+        lines: Ca II H&K, Na D and Mg b wings reach ~1-2 nm in the Sun).
+    vmicro_km_s : float or None
+        Microturbulence; None takes the MARCS model's (1 km/s for dwarfs).
+    tio_mode : str
+        See :func:`engine.stars.linemake.read_linemake`.
+    abundance_pattern : str
+        SME solar pattern name, scaled by [M/H] (``grevesse2007``, as in MARCS).
+    line_files : tuple of str
+        linemake lists to use.
+    """
+
+    synth_step: float = 2e-6
+    segment_ln_width: float = 0.01
+    line_margin_nm: float = 1.5
+    vmicro_km_s: float | None = None
+    tio_mode: str = "renormalise"
+    abundance_pattern: str = "grevesse2007"
+    line_files: tuple[str, ...] = LIST_FILES
+
+
+@dataclass(frozen=True)
+class SyntheticSpectrum:
+    """Absolute disk flux and continuum of a synthesis, on ``grid`` (synthesis step).
+
+    ``flux`` and ``continuum`` are SME's disk-integrated fluxes (arbitrary common
+    units); ``flux / continuum`` is the exact line-to-continuum ratio.
+    """
+
+    grid: LogGrid
+    flux: NDArray[np.float64]
+    continuum: NDArray[np.float64]
+    meta: dict[str, Any]
+
+
+def plan_segments(min_nm: float, max_nm: float, settings: SynthesisSettings) -> list[tuple[int, int]]:
+    """Lattice index ranges ``[i0, i1)`` (synthesis step) covering ``[min_nm, max_nm]``.
+
+    Blocks lie on a fixed lattice of width ``segment_ln_width``, clipped to the range,
+    so a sub-range reuses the full build's segments wherever they coincide.
+    """
+    grid = LogGrid.covering(min_nm, max_nm, settings.synth_step)
+    per = max(1, round(settings.segment_ln_width / settings.synth_step))
+    out = []
+    b = (grid.start // per) * per
+    while b < grid.stop:
+        out.append((max(b, grid.start), min(b + per, grid.stop)))
+        b += per
+    return out
+
+
+def _cache_key(model: MarcsModel, settings: SynthesisSettings, pins: dict[str, str]) -> str:
+    blob = json.dumps(
+        {
+            "teff": round(model.teff, 1), "logg": round(model.logg, 3), "mh": round(model.mh, 3),
+            "settings": asdict(settings), "pins": pins, "version": SYNTHESIS_VERSION,
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------- worker side
+_WORKER_STATE: dict[str, Any] = {}
+
+
+def _init_worker(sme_home: str) -> None:
+    """Point SME's config folder into the data dir and silence its logging/prints."""
+    import logging
+
+    os.makedirs(sme_home, exist_ok=True)
+    os.environ["HOME"] = sme_home  # pysme hard-codes ~/.sme for its config and file caches
+    os.chdir(sme_home)  # SMElib writes its log (syntherr.log) into the working directory
+    with contextlib.redirect_stdout(io.StringIO()):
+        import pysme.synthesize  # noqa: F401
+    for name in ("pysme", "root"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    logging.getLogger("pysme").propagate = False
+    _WORKER_STATE["ready"] = True
+
+
+def synthesize_segment(
+    model: MarcsModel,
+    lines: LineArrays,
+    wave_nm: NDArray[np.float64],
+    settings: SynthesisSettings,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """SME disk flux and continuum of one segment at vacuum wavelengths ``wave_nm``.
+
+    Runs in the calling process (which must have been prepared by ``_init_worker``
+    for offline use; :func:`synthesize` does that in its pool).
+    """
+    try:
+        import pandas as pd
+        from pysme.abund import Abund
+        from pysme.atmosphere.atmosphere import Atmosphere
+        from pysme.linelist.linelist import LineList
+        from pysme.sme import SME_Structure
+        from pysme.synthesize import Synthesizer
+    except ImportError as exc:  # pragma: no cover - platform without wheels
+        raise SynthesisUnavailable(str(exc)) from exc
+
+    captured: list[tuple[Any, Any]] = []
+
+    class _Capture(Synthesizer):  # keeps SME's continuum next to the flux
+        def synthesize_segment(self, sme: Any, segment: int, *args: Any, **kwargs: Any) -> Any:
+            out = super().synthesize_segment(sme, segment, *args, **kwargs)
+            captured.append((np.array(out[0]), np.array(out[2])))
+            return out
+
+    vmic = model.vmicro_km_s if settings.vmicro_km_s is None else settings.vmicro_km_s
+    sme = SME_Structure()
+    sme.teff, sme.logg, sme.monh = model.teff, model.logg, model.mh
+    sme.vmic, sme.vmac, sme.vsini = vmic, 0.0, 0.0
+    sme.abund = Abund(monh=model.mh, pattern=settings.abundance_pattern)
+    sme.atmo = Atmosphere(
+        teff=model.teff, logg=model.logg, monh=model.mh, vturb=vmic, method="embedded",
+        geom="PP" if model.geometry == "PP" else "SPH", depth="TAU", interp="TAU",
+        tau=10**model.lg_tau5, temp=model.temp_k, rho=model.rho, xne=model.xne, xna=model.xna,
+        rhox=model.rhox, wlstd=5000.0, abund=settings.abundance_pattern,
+        opflag=[1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 1, 0, 0, 0, 0, 0],  # MARCS standard
+    )
+    n = len(lines)
+    if n == 0:  # SME needs at least one line: a vanishingly weak Fe I line at the centre
+        lines = LineArrays(
+            np.array([float(np.median(wave_nm))]), np.array(["Fe 1"]), np.array([10.0]),
+            np.array([-20.0]), np.array([0.0]),
+        )
+        n = 1
+    frame = pd.DataFrame({
+        "species": lines.species.astype(str), "wlcent": lines.wl_vac_nm * 10.0,
+        "excit": lines.excit_ev, "gflog": lines.loggf, "gamrad": np.zeros(n),
+        "gamqst": np.zeros(n), "gamvw": lines.gamvw,
+    })
+    sme.linelist = LineList(frame, lineformat="short", medium="vac")
+    sme.wave = [wave_nm * 10.0]
+    sme.normalize_by_continuum = False
+    synth = _Capture()
+    with contextlib.redirect_stdout(io.StringIO()):
+        sme = synth.synthesize_spectrum(sme)
+    flux = np.asarray(sme.synth[0], dtype=np.float64)
+    wgrid, cint = captured[-1]
+    cont = np.interp(wave_nm * 10.0, wgrid, cint)
+    return flux, cont
+
+
+def _segment_task(args: tuple[Any, ...]) -> tuple[int, int, str]:
+    model, lines, i0, i1, settings, path = args
+    grid = LogGrid(start=i0, n=i1 - i0, step=settings.synth_step)
+    flux, cont = synthesize_segment(model, lines, grid.wavelength_nm(), settings)
+    from engine.data.store import save_arrays
+
+    save_arrays(Path(path), {"flux": flux, "continuum": cont}, {"i0": i0, "i1": i1, "n_lines": len(lines)})
+    return i0, i1, path
+
+
+def synthesize(
+    teff: float,
+    logg: float,
+    mh: float,
+    min_nm: float,
+    max_nm: float,
+    *,
+    marcs_dir: Path,
+    linemake_dir: Path,
+    cache_dir: Path,
+    settings: SynthesisSettings | None = None,
+    pins: dict[str, str] | None = None,
+    workers: int = 2,
+    progress: Progress | None = None,
+) -> SyntheticSpectrum:
+    """Synthesise ``[min_nm, max_nm]`` (vacuum) for (Teff, log g, [M/H]), resumably.
+
+    Parameters
+    ----------
+    teff, logg, mh : float
+        K, log10(cgs), dex.
+    min_nm, max_nm : float
+        Vacuum wavelength range, nm.
+    marcs_dir, linemake_dir : Path
+        Extracted MARCS grid and linemake lists.
+    cache_dir : Path
+        Segment cache root (inside the data directory).
+    settings : SynthesisSettings, optional
+    pins : dict, optional
+        Checksums of the source archives (part of the cache key).
+    workers : int
+        Processes synthesising segments in parallel (not part of the key).
+    progress : callable, optional
+        ``progress(fraction, message)``.
+
+    Raises
+    ------
+    SynthesisUnavailable
+        If pysme cannot be imported.
+    """
+    if not sme_available():
+        raise SynthesisUnavailable("module 'pysme' not found")
+    settings = settings or SynthesisSettings()
+    report = progress or (lambda f, m: None)
+    model = interpolate_model(MarcsGrid(marcs_dir), teff, logg, mh)
+    key = _cache_key(model, settings, pins or {})
+    folder = Path(cache_dir) / key
+    folder.mkdir(parents=True, exist_ok=True)
+    segments = plan_segments(min_nm, max_nm, settings)
+    paths = {s: folder / f"{s[0]}_{s[1]}.npz" for s in segments}
+    todo = [s for s in segments if not paths[s].exists()]
+    report(0.0, f"{len(segments) - len(todo)}/{len(segments)} segments cached")
+    if todo:
+        step = settings.synth_step
+        lo = math.exp(todo[0][0] * step) - settings.line_margin_nm
+        hi = math.exp(todo[-1][1] * step) + settings.line_margin_nm
+        lines = read_linemake(linemake_dir, settings.line_files, tio_mode=settings.tio_mode,
+                              min_nm=lo, max_nm=hi)
+        tasks = []
+        for i0, i1 in todo:
+            sel = lines.select(math.exp(i0 * step) - settings.line_margin_nm,
+                               math.exp(i1 * step) + settings.line_margin_nm)
+            tasks.append((model, sel, i0, i1, settings, str(paths[(i0, i1)])))
+        # the heaviest (most lines) first, for a balanced pool
+        tasks.sort(key=lambda t: -len(t[1]))
+        done = len(segments) - len(todo)
+        sme_home = str(Path(cache_dir) / "sme_home")
+        with ProcessPoolExecutor(max_workers=max(1, workers), initializer=_init_worker,
+                                 initargs=(sme_home,)) as pool:
+            futures = [pool.submit(_segment_task, t) for t in tasks]
+            for fut in as_completed(futures):
+                i0, i1, _ = fut.result()
+                done += 1
+                report(done / len(segments), f"segment {math.exp(i0 * step):.1f}-"
+                       f"{math.exp(i1 * step):.1f} nm ({done}/{len(segments)})")
+    from engine.data.store import load_arrays
+
+    flux_parts, cont_parts = [], []
+    for s in segments:
+        arrays, _ = load_arrays(paths[s])
+        flux_parts.append(arrays["flux"])
+        cont_parts.append(arrays["continuum"])
+    grid = LogGrid(start=segments[0][0], n=segments[-1][1] - segments[0][0], step=settings.synth_step)
+    meta = {
+        "teff": teff, "logg": logg, "mh": mh, "cache_key": key, "n_segments": len(segments),
+        "atmosphere": model.name, "atmosphere_sources": list(model.sources),
+        "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()},
+        "code": "SME (pysme-astro), LTE", "missing": "hydrogen lines; 48TiO (proxied, see linemake)",
+    }
+    return SyntheticSpectrum(grid=grid, flux=np.concatenate(flux_parts),
+                             continuum=np.concatenate(cont_parts), meta=meta)
+
+
+def resample_to(grid_from: LogGrid, values: NDArray[np.float64], grid_to: LogGrid) -> NDArray[np.float64]:
+    """Cubic-spline resampling between anchored log grids (exact at shared samples)."""
+    from scipy.interpolate import make_interp_spline
+
+    spline = make_interp_spline(grid_from.ln_wavelength(), values, k=3)
+    return np.asarray(spline(grid_to.ln_wavelength()), dtype=np.float64)
+
+
+def segment_files(cache_dir: Path) -> Sequence[Path]:
+    """Every cached segment file (for status and cleanup)."""
+    return sorted(Path(cache_dir).glob("*/*.npz"))
