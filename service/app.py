@@ -167,7 +167,25 @@ def _register_problem_schema(app: FastAPI) -> None:
             for name, sub in defs.pop("$defs", {}).items():
                 comps.setdefault(name, sub)
             comps.setdefault("Problem", defs)
+            _problem_422(schema)
             app.openapi_schema = schema
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _problem_422(schema: dict[str, Any]) -> None:
+    """FastAPI's default 422 (``HTTPValidationError``) -> the problem+json this service answers."""
+    problem = {
+        "description": "invalid request: `errors` names each failing field",
+        "content": {PROBLEM_MEDIA_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}},
+    }
+    for operations in schema.get("paths", {}).values():
+        for op in operations.values():
+            responses = op.get("responses", {})
+            default = responses.get("422", {}).get("content", {}).get("application/json", {})
+            if default.get("schema", {}).get("$ref", "").endswith("/HTTPValidationError"):
+                responses["422"] = problem
+    comps = schema.get("components", {}).get("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        comps.pop(name, None)

@@ -127,12 +127,15 @@ def field_errors(errors: Iterable[Mapping[str, Any]]) -> list[dict[str, str]]:
     out: list[dict[str, str]] = []
     for err in errors:
         msg = str(err.get("msg", "invalid value"))
+        loc = list(err.get("loc", ()))
         if err.get("type") == "json_invalid":
             ctx = err.get("ctx") or {}
-            msg = f"malformed JSON: {ctx.get('error', msg)}"
-        elif msg.startswith("Value error, "):
+            where = f" at character {loc[1]}" if len(loc) > 1 else ""
+            out.append({"field": "body", "message": f"malformed JSON{where}: {ctx.get('error', msg)}"})
+            continue
+        if msg.startswith("Value error, "):
             msg = msg[len("Value error, ") :]
-        out.append({"field": _loc_to_field(err.get("loc", ())), "message": msg})
+        out.append({"field": _loc_to_field(loc), "message": msg})
     return out
 
 
@@ -160,6 +163,11 @@ def install_problem_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
+            # undecodable bytes (e.g. not UTF-8): the same 422 as malformed JSON
+            problem = ApiProblem(422, "validation", "Invalid request", "1 invalid field(s): body",
+                                 errors=[{"field": "body", "message": "malformed body: not UTF-8 JSON"}])
+            return problem_response(problem, request.url.path)
         titles = {
             404: "Not found",
             405: "Method not allowed",
