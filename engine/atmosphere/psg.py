@@ -4,11 +4,11 @@ No line list for CH4, N2O and CO2 beyond 1.8 um is available here; the PSG
 per-species transmittance (1.4-2.5 um, R = 100,000, about one sample per resolution
 element, vacuum wavelengths) is the best substitute:
 
-.. math:: \\tau_s(\\lambda) = -\\ln T_s^{PSG}(\\lambda) \\times N_s^{site} / N_s^{PSG}
+.. math:: \\tau_s(\\lambda) = -k_s \\ln T_s^{PSG}(\\lambda), \\qquad k_s = N_s^{site} / N_s^{PSG}
 
-The column ratio assumes that PSG's Earth template is a sea-level standard
-atmosphere: ``N^{PSG}`` is the column of the same climatology integrated from sea
-level with the same surface mixing ratios.  Limitations (reported by the products):
+PSG's template column is not documented; k_s is measured by
+:func:`engine.atmosphere.synthesis.psg_calibration` where a HITRAN band overlaps
+(CO2 1.57-1.62 um, CH4 1.63-1.70 um; N2O takes their mean).  Limitations (reported by the products):
 the lines are PSG's, already smoothed to R = 100k (cores too shallow and too wide
 at native resolution), with PSG's sea-level line shapes, not the site's; tau is
 interpolated linearly in ln(lambda).

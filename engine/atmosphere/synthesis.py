@@ -26,10 +26,12 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import minimize_scalar
 
 from engine.atmosphere.continua import continuum_optical_depth, load_continua
-from engine.atmosphere.hitran import LineList, load_partition_function, parse_hitran
+from engine.atmosphere.hitran import LineList, PartitionFunction, load_partition_function, parse_hitran
 from engine.atmosphere.lbl import LBLOptions, line_optical_depth
+from engine.atmosphere.lsf import convolve_resolving_power
 from engine.atmosphere.profiles import (
     Layers,
     LevelProfile,
@@ -38,7 +40,7 @@ from engine.atmosphere.profiles import (
     mipas_profile,
     site_profile,
 )
-from engine.atmosphere.psg import psg_optical_depth
+from engine.atmosphere.psg import psg_optical_depth, read_psg
 from engine.atmosphere.sites import Site, get_site
 from engine.data.layout import DataDir
 from engine.grid import LogGrid
@@ -148,13 +150,40 @@ def site_layers(data: DataDir, spec: AtmosphereSpec) -> Layers:
     return layer_atmosphere(prof, pwv_mm=spec.pwv_ref_mm, n_layers=spec.n_layers)
 
 
-def _sea_level_columns(data: DataDir, spec: AtmosphereSpec) -> dict[str, float]:
-    """Columns of the site's climatology from sea level (the assumed PSG reference)."""
-    site = get_site(spec.site)
-    base = mipas_profile(data.raw("lblrtm_continua"), site.profile)
-    sea = Site("sea_level", "sea level", site.latitude_deg, site.longitude_deg, 0.0, site.profile)
-    prof = site_profile(base, sea, surface_vmr=dict(spec.surface_vmr))
-    return layer_atmosphere(prof, n_layers=spec.n_layers).total_columns()
+#: HITRAN bands overlapping the PSG file, used to calibrate its column (nm)
+PSG_CALIBRATION_BANDS: dict[str, tuple[float, float]] = {"co2": (1565.0, 1620.0), "ch4": (1630.0, 1700.0)}
+PSG_RESOLVING_POWER = 100_000.0
+
+
+def psg_calibration(
+    data: DataDir, layers: Layers, pf: PartitionFunction, opts: Mapping[str, LBLOptions]
+) -> dict[str, float]:
+    """Scale k_s of the PSG optical depth that matches the site's own HITRAN synthesis.
+
+    In a band where both exist (CO2 1565-1620 nm, CH4 1630-1700 nm), the site's
+    line-by-line transmission is convolved to PSG's R = 100,000 and
+    ``sum (exp(-k tau_PSG) - T_site)^2`` is minimised over k: k is the ratio of the
+    site's column to the (undocumented) PSG template column, measured rather than
+    assumed.  N2O has no line list here: it takes the mean of the CO2 and CH4
+    factors (a well-mixed gas seen through the same geometry).
+    """
+    table = read_psg(data.raw("psg_transmission"))
+    lam = table["wave_um"] * 1e3
+    out: dict[str, float] = {}
+    for s, (a, b) in PSG_CALIBRATION_BANDS.items():
+        g = LogGrid.covering(a, b)
+        lines = species_lines(data, s, 1e7 / b - 30.0, 1e7 / a + 30.0)
+        t_site = convolve_resolving_power(
+            np.exp(-line_optical_depth(lines, layers, s, pf, g, opts.get(s, LBLOptions()))),
+            PSG_RESOLVING_POWER, g.step)
+        m = (lam > a + 1.0) & (lam < b - 1.0)
+        t_site = np.interp(np.log(lam[m]), g.ln_wavelength(), t_site)
+        tau_psg = -np.log(np.clip(table[s][m], 1e-300, 1.0))
+        res = minimize_scalar(lambda k, tp=tau_psg, ts=t_site: float(np.sum((np.exp(-k * tp) - ts) ** 2)),
+                              bounds=(1e-3, 20.0), method="bounded")
+        out[s] = float(res.x)
+    out["n2o"] = 0.5 * (out["co2"] + out["ch4"])
+    return out
 
 
 def species_lines(data: DataDir, species: str, numin: float = 0.0, numax: float = 1e9) -> LineList:
@@ -225,12 +254,12 @@ def synthesize(
     for s, v in cont.items():
         if s in species:
             tau[s] += v
-    sea = _sea_level_columns(data, spec)
-    cols = layers.total_columns()
-    psg_scale = {s: cols[s] / sea[s] for s in PSG_SPECIES}
-    for s, above in PSG_SPECIES.items():
-        if s in species and grid.max_nm > 1400.0:
-            tau[s] += psg_optical_depth(data.raw("psg_transmission"), s, wl, psg_scale[s], min_nm=above)
+    psg_scale: dict[str, float] = {}
+    if grid.max_nm > 1400.0 and any(s in species for s in PSG_SPECIES):
+        psg_scale = psg_calibration(data, layers, pf, opts)
+        for s, above in PSG_SPECIES.items():
+            if s in species:
+                tau[s] += psg_optical_depth(data.raw("psg_transmission"), s, wl, psg_scale[s], min_nm=above)
     rep(1.0, "synthesis done")
     site = get_site(spec.site)
     meta = {

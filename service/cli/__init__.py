@@ -15,6 +15,7 @@ from engine import __version__
 
 COMMAND_MODULES: tuple[str, ...] = (
     "service.cli.data_cmd",
+    "service.cli.telluric_cmd",
     "service.cli.star_cmd",
     "service.cli.simulate_cmd",
     "service.cli.serve_cmd",

@@ -1,0 +1,222 @@
+"""Comparisons of the synthesis with spectra this project did not compute.
+
+Pure functions used by the validation tests and ``bench/plot_validation_tellurics.py``:
+
+- :func:`read_ipac` reads a TAPAS IPAC table (header keywords ``\\key=value``);
+- :func:`fit_model` fits one or two optical-depth scales (and optionally a smooth
+  continuum) of a synthetic spectrum, convolved with a Gaussian LSF, to an observed
+  transmission by least squares;
+- :func:`line_offsets_km_s` measures line-position offsets between observed and
+  model lines by a parabolic fit to each line's core.
+"""
+
+from __future__ import annotations
+
+import gzip
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+from scipy.signal import find_peaks
+
+from engine.atmosphere.lsf import convolve_resolving_power
+from engine.constants import C_KM_S
+from engine.grid import LogGrid
+
+__all__ = ["FitResult", "fit_model", "line_offsets_km_s", "read_fts_csv", "read_ipac"]
+
+
+def _open_text(path: Path) -> list[str]:
+    p = Path(path)
+    opener = gzip.open if p.suffix == ".gz" else open
+    with opener(p, "rt") as fh:
+        return fh.read().splitlines()
+
+
+def read_ipac(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64], dict[str, str], list[str]]:
+    """A TAPAS IPAC table: wavelength (as stored, increasing), transmittance, header, column units."""
+    header: dict[str, str] = {}
+    units: list[str] = []
+    rows: list[str] = []
+    bars = 0
+    for ln in _open_text(path):
+        if ln.startswith("\\"):
+            key, _, value = ln[1:].partition("=")
+            header[key.strip()] = value.strip()
+        elif ln.startswith("|"):
+            bars += 1
+            if bars == 3:
+                units = [u.strip() for u in ln.strip("|").split("|")]
+        elif ln.strip():
+            rows.append(ln)
+    data = np.loadtxt(rows)
+    order = np.argsort(data[:, 0])
+    return data[order, 0], data[order, 1], header, units
+
+
+def read_fts_csv(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The Kitt Peak FTS telluric atlas CSV (``wave`` um vacuum, ``flux``): returns nm, flux."""
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    order = np.argsort(data[:, 0])
+    return data[order, 0] * 1e3, data[order, 1]
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Result of :func:`fit_model`.
+
+    Attributes
+    ----------
+    params : dict
+        Fitted scales by name.
+    model, observed, residual : ndarray
+        On the observed wavelengths (continuum-normalised observation).
+    rms : float
+        RMS of ``residual`` (fraction of the continuum).
+    wavelength_nm : ndarray
+    """
+
+    params: Mapping[str, float]
+    wavelength_nm: NDArray[np.float64]
+    observed: NDArray[np.float64]
+    model: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    rms: float
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+
+def _continuum(ratio: NDArray[np.float64], x: NDArray[np.float64], weight: NDArray[np.float64],
+               n_knots: int) -> NDArray[np.float64]:
+    """Smooth continuum: weighted least-squares linear spline over ``n_knots`` equal intervals."""
+    edges = np.linspace(x[0], x[-1], n_knots + 1)
+    idx = np.clip(np.searchsorted(edges, x) - 1, 0, n_knots - 1)
+    t = (x - edges[idx]) / (edges[idx + 1] - edges[idx])
+    a = np.zeros((x.size, n_knots + 1))
+    rows = np.arange(x.size)
+    a[rows, idx] = 1.0 - t
+    a[rows, idx + 1] = t
+    sw = np.sqrt(weight)
+    coef, *_ = np.linalg.lstsq(a * sw[:, None], ratio * sw, rcond=None)
+    return a @ coef
+
+
+def fit_model(
+    grid: LogGrid,
+    tau: Mapping[str, NDArray[np.float64]],
+    wavelength_nm: NDArray[np.float64],
+    observed: NDArray[np.float64],
+    *,
+    resolving_power: float,
+    groups: Mapping[str, tuple[str, ...]],
+    start: Mapping[str, float],
+    fixed: Mapping[str, tuple[tuple[str, ...], float]] | None = None,
+    continuum_knots: int = 0,
+    mask: NDArray[np.bool_] | None = None,
+) -> FitResult:
+    """Least-squares fit of ``exp(-sum_g a_g sum_{s in g} tau_s)`` convolved at R to ``observed``.
+
+    Parameters
+    ----------
+    grid, tau : LogGrid, mapping
+        Native synthesis (zenith optical depths per species).
+    wavelength_nm, observed : ndarray
+        Observation, vacuum wavelengths inside ``grid``.
+    resolving_power : float
+        Gaussian LSF of the observation.
+    groups : mapping
+        Scale name -> species it multiplies (e.g. ``{"water": ("h2o",)}``).
+    start : mapping
+        Initial value per scale.
+    fixed : mapping, optional
+        Scales held fixed: name -> (species, value), e.g. ``{"dry": (("o2", "co2"), 1.159)}``.
+    continuum_knots : int
+        0: the observation is already normalised; n > 0: a linear spline continuum
+        with n intervals is fitted to observed/model at each step (weights = model^2, so
+        saturated regions do not drive it).
+    mask : ndarray of bool, optional
+        Observed pixels used in the fit (e.g. excluding unmodelled species).
+    """
+    names = list(groups)
+    fixed = dict(fixed or {})
+    x_obs = np.log(wavelength_nm)
+    x_grid = grid.ln_wavelength()
+    use = np.ones(observed.size, dtype=bool) if mask is None else mask
+    fixed_tau = np.zeros(grid.n)
+    for species, value in fixed.values():
+        for s in species:
+            fixed_tau += value * tau[s]
+    group_tau = [sum(tau[s] for s in groups[n]) for n in names]
+
+    def model(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        total = fixed_tau.copy()
+        for a, gt in zip(p, group_tau, strict=True):
+            total += a * gt
+        conv = convolve_resolving_power(np.exp(-total), resolving_power, grid.step)
+        return np.interp(x_obs, x_grid, conv)
+
+    def normalise(m: NDArray[np.float64]) -> NDArray[np.float64]:
+        if continuum_knots <= 0:
+            return observed
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(m > 1e-3, observed / m, 0.0)
+        weight = np.where(use, m**2, 0.0)
+        return observed / _continuum(ratio, x_obs, weight, continuum_knots)
+
+    def resid(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        m = model(p)
+        return (normalise(m) - m)[use]
+
+    fit = least_squares(resid, np.array([start[n] for n in names], dtype=np.float64),
+                        bounds=(0.0, np.inf), x_scale="jac")
+    m = model(fit.x)
+    obs = normalise(m)
+    r = obs - m
+    return FitResult(dict(zip(names, map(float, fit.x), strict=True)), wavelength_nm, obs, m, r,
+                     float(np.sqrt(np.mean(r[use] ** 2))), {"nfev": int(fit.nfev), "n_used": int(use.sum())})
+
+
+def line_offsets_km_s(
+    wavelength_nm: NDArray[np.float64],
+    observed: NDArray[np.float64],
+    model: NDArray[np.float64],
+    *,
+    candidates: NDArray[np.bool_] | None = None,
+    min_depth: float = 0.1,
+    max_depth: float = 0.8,
+    half_width: int = 3,
+    isolation_px: int = 10,
+) -> NDArray[np.float64]:
+    """Velocity offsets (observed - model, km/s) of isolated model lines.
+
+    A line is a local minimum of ``model`` of depth within [min_depth, max_depth]
+    with no other minimum deeper than 5 % within ``isolation_px`` pixels; its centre
+    in each spectrum is the vertex of a parabola through the ``2 half_width + 1``
+    pixels around the model minimum, in ln(lambda).  ``candidates`` (same shape)
+    restricts the lines (e.g. where water dominates the model depth).
+    """
+    depth = 1.0 - model
+    peaks, props = find_peaks(depth, height=(min_depth, max_depth), prominence=0.05)
+    minor, _ = find_peaks(depth, height=0.05)
+    x = np.log(wavelength_nm)
+    out = []
+    for p in peaks:
+        if p - half_width - 1 < 0 or p + half_width + 1 >= x.size:
+            continue
+        if candidates is not None and not candidates[p]:
+            continue
+        near = minor[(np.abs(minor - p) <= isolation_px) & (minor != p)]
+        if near.size:
+            continue
+        sl = slice(p - half_width, p + half_width + 1)
+        xc = x[sl] - x[p]
+        centres = []
+        for y in (observed[sl], model[sl]):
+            c2, c1, _ = np.polyfit(xc, y, 2)
+            centres.append(-c1 / (2 * c2) if c2 > 0 else np.nan)
+        out.append((centres[0] - centres[1]) * C_KM_S)
+    arr = np.asarray(out, dtype=np.float64)
+    return arr[np.isfinite(arr)]
