@@ -22,7 +22,7 @@ data: install
 	$(BIN)/telluric-rv data build --jobs $(JOBS)
 
 study: install
-	$(BIN)/telluric-rv simulate
+	$(BIN)/telluric-rv reproduce --out $(OUT)
 
 test: install
 	$(BIN)/python -m pytest
