@@ -186,10 +186,25 @@ def psg_calibration(
     return out
 
 
-def species_lines(data: DataDir, species: str, numin: float = 0.0, numax: float = 1e9) -> LineList:
-    """All line-list entries used for a species within ``[numin, numax)`` cm-1."""
+#: HITRAN2012 water everywhere (the line list of TAPAS/LBLRTM of the 2010s): for comparisons
+H2O_HITRAN2012_ONLY: dict[str, tuple[tuple[str, str, float, float, str], ...]] = {
+    **LINE_SOURCES, "h2o": (("hitran12_h2o", _H12, 0.0, 1e5, "all"),)
+}
+
+
+def species_lines(
+    data: DataDir,
+    species: str,
+    numin: float = 0.0,
+    numax: float = 1e9,
+    line_sources: Mapping[str, tuple[tuple[str, str, float, float, str], ...]] | None = None,
+) -> LineList:
+    """All line-list entries used for a species within ``[numin, numax)`` cm-1.
+
+    ``line_sources`` replaces :data:`LINE_SOURCES` (e.g. :data:`H2O_HITRAN2012_ONLY`).
+    """
     parts = []
-    for sid, member, lo, hi, isos in LINE_SOURCES.get(species, ()):
+    for sid, member, lo, hi, isos in (line_sources or LINE_SOURCES).get(species, ()):
         a, b = max(lo, numin), min(hi, numax)
         if b <= a:
             continue
@@ -211,6 +226,7 @@ def synthesize(
     *,
     options: Mapping[str, LBLOptions] | None = None,
     species: tuple[str, ...] = SPECIES,
+    line_sources: Mapping[str, tuple[tuple[str, str, float, float, str], ...]] | None = None,
     report: Callable[[float, str], None] | None = None,
 ) -> tuple[dict[str, NDArray[np.float64]], dict[str, Any]]:
     """Zenith optical depth per species on ``grid`` and the atmospheric state.
@@ -227,6 +243,8 @@ def synthesize(
         Per-species :class:`LBLOptions`; default pedestal subtraction for H2O only.
     species : tuple of str
         Species to compute (others are zero).
+    line_sources : mapping, optional
+        Replaces :data:`LINE_SOURCES` (which line list serves which range).
 
     Returns
     -------
@@ -244,7 +262,7 @@ def synthesize(
     numin, numax = 1e7 / grid.max_nm - 30.0, 1e7 / grid.min_nm + 30.0
     todo = [s for s in species if s in LINE_SOURCES]
     for i, s in enumerate(todo):
-        lines = species_lines(data, s, numin, numax)
+        lines = species_lines(data, s, numin, numax, line_sources)
         if len(lines):
             def sub(f: float, m: str, i: int = i) -> None:
                 rep((i + f) / (len(todo) + 1), m)

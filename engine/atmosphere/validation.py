@@ -220,3 +220,111 @@ def line_offsets_km_s(
         out.append((centres[0] - centres[1]) * C_KM_S)
     arr = np.asarray(out, dtype=np.float64)
     return arr[np.isfinite(arr)]
+
+
+DRY = ("ch4", "co2", "n2o", "o2", "o3")
+
+
+def _water_dominated(grid: LogGrid, tau: Mapping[str, NDArray[np.float64]], wavelength_nm: NDArray[np.float64],
+                     params: Mapping[str, float], fraction: float = 0.95) -> NDArray[np.bool_]:
+    x = np.log(wavelength_nm)
+    xg = grid.ln_wavelength()
+    th = np.interp(x, xg, tau["h2o"]) * params.get("water", 1.0)
+    td = np.interp(x, xg, sum(tau[s] for s in DRY)) * params.get("dry", 1.0)
+    return th > fraction * (th + td)
+
+
+def tapas_paranal_1175(data: Any, path: Path, *, line_sources: Any = None) -> dict[str, Any]:
+    """TAPAS Paranal 1175-1202 nm: header P, T, VMRs, airmass; fit only PWV; R = 100k.
+
+    The file is barycentric-corrected (``\\barydone=YES``, ``\\baryvcor``): wavelengths are
+    divided by (1 + v/c) to return to the observatory frame.  ``line_sources`` as in
+    :func:`engine.atmosphere.synthesis.synthesize` (TAPAS used HITRAN2012-era water).
+    """
+    from engine.atmosphere.frames import undo_barycentric
+    from engine.atmosphere.synthesis import AtmosphereSpec, synthesize
+
+    wl, tr, h, _ = read_ipac(path)
+    if h.get("barydone", "NO").upper() == "YES":
+        wl = undo_barycentric(wl, float(h["baryvcor"]))
+    pwv_ref = 2.0
+    spec = AtmosphereSpec(
+        "paranal", int(h["date-obs"].split("/")[1]), pwv_ref_mm=pwv_ref,
+        surface_pressure_hpa=float(h["pambient"]), surface_temperature_k=float(h["tambient"]),
+        surface_vmr={"co2": float(h["vmr_CO2"]) * 1e-6, "ch4": float(h["vmr_CH4"]) * 1e-9,
+                     "n2o": float(h["vmr_N2O"]) * 1e-9},
+    )
+    grid = LogGrid.covering(wl.min() - 1.0, wl.max() + 1.0)
+    tau, meta = synthesize(data, spec, grid, line_sources=line_sources)
+    x_air = float(h["airmass"])
+    fit = fit_model(grid, tau, wl, tr, resolving_power=float(h.get("resPower", 1e5)),
+                    groups={"water": ("h2o",)}, start={"water": x_air}, fixed={"dry": (DRY, x_air)})
+    off = line_offsets_km_s(wl, fit.observed, fit.model)
+    return {"fit": fit, "grid": grid, "header": h, "pwv_mm": fit.params["water"] / x_air * pwv_ref,
+            "header_pwv_mm": float(h.get("H2Ocv", "nan")), "rms": fit.rms,
+            "median_offset_km_s": float(np.median(off)), "n_lines": int(off.size)}
+
+
+def tapas_paranal_k(data: Any, path: Path, *, band_nm: tuple[float, float] = (2000.0, 2400.0)) -> dict[str, Any]:
+    """TAPAS Paranal 2000-2500 nm (air wavelengths, converted): fit PWV, then PWV and the dry airmass."""
+    from engine.atmosphere.frames import air_to_vacuum_nm, undo_barycentric
+    from engine.atmosphere.synthesis import AtmosphereSpec, synthesize
+
+    wl, tr, h, units = read_ipac(path)
+    if any("air" in u for u in units):
+        wl = air_to_vacuum_nm(wl)
+    if h.get("barydone", "NO").upper() == "YES":
+        wl = undo_barycentric(wl, float(h["baryvcor"]))
+    m = (wl > band_nm[0]) & (wl < band_nm[1])
+    wl, tr = wl[m], tr[m]
+    pwv_ref = 2.0
+    month = int(h["date-obs"].split("/")[1])
+    grid = LogGrid.covering(band_nm[0] - 1.0, band_nm[1] + 1.0)
+    tau, _ = synthesize(data, AtmosphereSpec("paranal", month, pwv_ref_mm=pwv_ref), grid)
+    x_air = float(h["airmass"])
+    r = float(h.get("resPower", 1e5))
+    fit1 = fit_model(grid, tau, wl, tr, resolving_power=r, groups={"water": ("h2o",)},
+                     start={"water": x_air}, fixed={"dry": (DRY, x_air)})
+    fit2 = fit_model(grid, tau, wl, tr, resolving_power=r, groups={"water": ("h2o",), "dry": DRY},
+                     start={"water": x_air, "dry": x_air})
+    cand = _water_dominated(grid, tau, wl, fit2.params)
+    off = line_offsets_km_s(wl, fit2.observed, fit2.model, candidates=cand)
+    return {"fit_pwv": fit1, "fit_pwv_dry": fit2, "grid": grid, "header": h,
+            "pwv_mm": fit1.params["water"] / x_air * pwv_ref, "header_pwv_mm": float(h.get("H2Ocv", "nan")),
+            "rms_pwv_only": fit1.rms, "rms_pwv_dry": fit2.rms, "dry_airmass": fit2.params["dry"],
+            "airmass": x_air, "median_offset_km_s": float(np.median(off)), "n_lines": int(off.size)}
+
+
+FTS_BANDS: dict[str, tuple[float, float]] = {"H": (1500.0, 1780.0), "K": (2000.0, 2400.0)}
+
+
+def kitt_peak_fts(data: Any, path: Path, *, month: int = 1, resolving_power: float = 600_000.0,
+                  knots_per_nm: float = 0.2) -> dict[str, Any]:
+    """Kitt Peak FTS atlas: per band, fit airmass x PWV (water scale), the dry airmass and a continuum.
+
+    Line positions: parabolic centres of isolated, water-dominated lines (>= 95 % of
+    the model optical depth from H2O), observed minus model.  The zero-point measured
+    in H is then removed from K: what remains tests line positions independently of
+    the atlas's wavelength zero-point.
+    """
+    from engine.atmosphere.synthesis import AtmosphereSpec, synthesize
+
+    wl_all, fl_all = read_fts_csv(path)
+    out: dict[str, Any] = {"bands": {}}
+    for band, (a, b) in FTS_BANDS.items():
+        m = (wl_all > a) & (wl_all < b)
+        wl, fl = wl_all[m], fl_all[m]
+        grid = LogGrid.covering(a - 1.0, b + 1.0)
+        tau, _ = synthesize(data, AtmosphereSpec("kitt_peak", month), grid)
+        fit = fit_model(grid, tau, wl, fl, resolving_power=resolving_power,
+                        groups={"water": ("h2o",), "dry": DRY}, start={"water": 1.0, "dry": 1.0},
+                        continuum_knots=int((b - a) * knots_per_nm))
+        cand = _water_dominated(grid, tau, wl, fit.params)
+        off = line_offsets_km_s(wl, fit.observed, fit.model, candidates=cand)
+        out["bands"][band] = {"fit": fit, "grid": grid, "rms": fit.rms, "offsets_km_s": off,
+                              "median_offset_km_s": float(np.median(off)), "n_lines": int(off.size),
+                              "water_scale": fit.params["water"], "dry_airmass": fit.params["dry"]}
+    zp = out["bands"]["H"]["median_offset_km_s"]
+    out["zero_point_km_s"] = zp
+    out["K_offset_after_H_zero_point_km_s"] = float(np.median(out["bands"]["K"]["offsets_km_s"] - zp))
+    return out
