@@ -86,8 +86,12 @@ def read_kitt_peak_pwv(
     root = Path(kpno_dir)
     with open(root / _CSV) as fh:
         header = fh.readline().strip().split(",")
-    data = np.genfromtxt(root / _CSV, delimiter=",", skip_header=1, usecols=(
-        header.index("date"), header.index("KITT"), header.index("KITT_err")))
+    data = np.genfromtxt(
+        root / _CSV,
+        delimiter=",",
+        skip_header=1,
+        usecols=(header.index("date"), header.index("KITT"), header.index("KITT_err")),
+    )
     t, pwv, err = data[:, 0], data[:, 1], data[:, 2]
     present = np.isfinite(pwv)
     ok = present & (pwv > min_mm) & (pwv <= max_mm) & ~(np.isfinite(err) & (err > max_err_mm))
@@ -111,7 +115,10 @@ def read_kitt_peak_pwv(
         "max_mm": max_mm,
         "max_err_mm": max_err_mm,
         "median_mm": {m: float(np.median(v)) if v.size else None for m, v in by_month.items()},
-        "years": [int(str(np.min(t).astype("datetime64[s]"))[:4]), int(str(np.max(t).astype("datetime64[s]"))[:4])],
+        "years": [
+            int(str(np.min(t).astype("datetime64[s]"))[:4]),
+            int(str(np.max(t).astype("datetime64[s]"))[:4]),
+        ],
     }
     return by_month, meta
 

@@ -25,7 +25,9 @@ def build_pwv_climatology(ctx: BuildContext) -> dict[str, Any]:
         night_only=p.get("night_only", True),
     )
     meta = {**meta, "site": "kitt_peak", "units": "mm"}
-    save_arrays(ctx.output, {f"month_{m:02d}": np.asarray(v, dtype=np.float64) for m, v in by_month.items()}, meta)
+    save_arrays(
+        ctx.output, {f"month_{m:02d}": np.asarray(v, dtype=np.float64) for m, v in by_month.items()}, meta
+    )
     return meta
 
 
@@ -39,7 +41,7 @@ def products() -> list[Product]:
             sources=("kpno_pwv",),
             builder=build_pwv_climatology,
             params={"min_mm": 0.1, "max_mm": 40.0, "max_err_mm": 3.0, "night_only": True},
-            description="Kitt Peak measured PWV (SuomiNet GPS, KITT receiver, 2010-2019), per month, night-time",
-            limitations="One GPS receiver; 30-min samples are correlated in time (sampled as independent nights).",
+            description="Kitt Peak measured PWV (SuomiNet GPS, KITT receiver, 2010-2019), per month, night",
+            limitations="One GPS receiver; 30-min samples are correlated in time (drawn as if independent).",
         )
     ]

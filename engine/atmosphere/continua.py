@@ -81,12 +81,15 @@ def load_continua(lblrtm_dir: Path) -> ContinuumTables:
     return _load(str(Path(lblrtm_dir)))
 
 
-def _on(nu_out: NDArray[np.float64], nu_tab: NDArray[np.float64], val: NDArray[np.float64]) -> NDArray[np.float64]:
+def _on(
+    nu_out: NDArray[np.float64], nu_tab: NDArray[np.float64], val: NDArray[np.float64]
+) -> NDArray[np.float64]:
     return np.interp(nu_out, nu_tab, val, left=0.0, right=0.0)
 
 
-def _h2o_layer(tab: ContinuumTables, nu: NDArray[np.float64], p_hpa: float, t: float, q: float,
-               n_h2o: float) -> NDArray[np.float64]:
+def _h2o_layer(
+    tab: ContinuumTables, nu: NDArray[np.float64], p_hpa: float, t: float, q: float, n_h2o: float
+) -> NDArray[np.float64]:
     h = tab.h2o
     grid = h["wavenumber_cm"]
     s296, s260 = h["self_296"], h["self_260"]
@@ -98,20 +101,38 @@ def _h2o_layer(tab: ContinuumTables, nu: NDArray[np.float64], p_hpa: float, t: f
     return n_h2o * _on(nu, grid, coef)
 
 
-def _o2_layer(tab: ContinuumTables, nu: NDArray[np.float64], p_hpa: float, t: float, q_o2: float,
-              q_h2o: float, n_o2: float) -> NDArray[np.float64]:
+def _o2_layer(
+    tab: ContinuumTables,
+    nu: NDArray[np.float64],
+    p_hpa: float,
+    t: float,
+    q_o2: float,
+    q_h2o: float,
+    n_o2: float,
+) -> NDArray[np.float64]:
     o = tab.o2
     amagat = (p_hpa / P0_HPA) * (273.0 / t)
     out = np.zeros_like(nu)
     g = o["inf1_wavenumber_cm"]
     partner = q_o2 / 0.446 + 0.3 * N2_VMR / 0.446 + q_h2o
-    out += (n_o2 / LOSCHMIDT_LBLRTM) * amagat * partner * _on(nu, g, o["inf1_coefficient"] / g * radiation_term(g, t))
+    out += (
+        (n_o2 / LOSCHMIDT_LBLRTM)
+        * amagat
+        * partner
+        * _on(nu, g, o["inf1_coefficient"] / g * radiation_term(g, t))
+    )
     g2 = np.arange(9100.0, 11002.0, 2.0)
     d1, d2 = g2 - 9375.0, g2 - 9439.0
     damp1 = np.where(d1 < 0, np.exp(d1 / 176.1), 1.0)
     damp2 = np.where(d2 < 0, np.exp(d2 / 176.1), 1.0)
-    inf2 = (1.0 / np.pi) * ((1.166e-4 * damp1 / 58.96) / (1 + (d1 / 58.96) ** 2)
-                            + (3.086e-5 * damp2 / 45.04) / (1 + (d2 / 45.04) ** 2)) * 1.054
+    inf2 = (
+        (1.0 / np.pi)
+        * (
+            (1.166e-4 * damp1 / 58.96) / (1 + (d1 / 58.96) ** 2)
+            + (3.086e-5 * damp2 / 45.04) / (1 + (d2 / 45.04) ** 2)
+        )
+        * 1.054
+    )
     src2 = inf2 / g2 * radiation_term(g2, t)
     src2[[0, -1]] = 0.0
     rho = (p_hpa / P0_HPA) * (296.0 / t)
@@ -120,7 +141,9 @@ def _o2_layer(tab: ContinuumTables, nu: NDArray[np.float64], p_hpa: float, t: fl
     out += (n_o2 / LOSCHMIDT_LBLRTM) * amagat * _on(nu, g, o["aband_coefficient"] / g * radiation_term(g, t))
     g = o["visible_wavenumber_cm"]
     vfac = 1.0 / (LOSCHMIDT_LBLRTM * 1e-20 * (55.0 * 273.0 / 296.0) ** 2 * 89.5)
-    out += n_o2 * 1e-20 * amagat * q_o2 * _on(nu, g, vfac * o["visible_coefficient"] / g * radiation_term(g, t))
+    out += (
+        n_o2 * 1e-20 * amagat * q_o2 * _on(nu, g, vfac * o["visible_coefficient"] / g * radiation_term(g, t))
+    )
     return out
 
 
@@ -148,7 +171,8 @@ def continuum_optical_depth(
     for k in range(layers.n):
         p_hpa, t = float(layers.p_atm[k] * 1013.25), float(layers.t_k[k])
         out["h2o"] += _h2o_layer(tables, nu, p_hpa, t, float(q_h2o[k]), float(layers.columns_cm2["h2o"][k]))
-        out["o2"] += _o2_layer(tables, nu, p_hpa, t, float(q_o2[k]), float(q_h2o[k]),
-                               float(layers.columns_cm2["o2"][k]))
+        out["o2"] += _o2_layer(
+            tables, nu, p_hpa, t, float(q_o2[k]), float(q_h2o[k]), float(layers.columns_cm2["o2"][k])
+        )
         out["o3"] += _o3_layer(tables, nu, t, float(layers.columns_cm2["o3"][k]))
     return out

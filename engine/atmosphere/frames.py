@@ -28,8 +28,11 @@ def air_to_vacuum_nm(wavelength_air_nm: ArrayLike) -> NDArray[np.float64]:
     """Vacuum wavelength (nm) of an air wavelength (nm), standard air (15 C, 1013.25 hPa, dry)."""
     lam = np.asarray(wavelength_air_nm, dtype=np.float64)
     s2 = (1e4 / (lam * 10.0)) ** 2
-    n = 1.0 + 8.336624212083e-5 + 2.408926869968e-2 / (130.1065924522 - s2) + 1.599740894897e-4 / (
-        38.92568793293 - s2
+    n = (
+        1.0
+        + 8.336624212083e-5
+        + 2.408926869968e-2 / (130.1065924522 - s2)
+        + 1.599740894897e-4 / (38.92568793293 - s2)
     )
     return lam * n
 

@@ -57,12 +57,29 @@ HITRAN_MOLECULE_IDS: dict[str, int] = {"h2o": 1, "co2": 2, "o3": 3, "n2o": 4, "c
 
 # Isotopologue masses (amu), HITRAN isotopologue numbering (HITRANonline "isotopologues").
 _MASS_AMU: dict[tuple[int, int], float] = {
-    (1, 1): 18.010565, (1, 2): 20.014811, (1, 3): 19.014780, (1, 4): 19.016740,
-    (1, 5): 21.020985, (1, 6): 20.020956, (1, 7): 20.022915,
-    (2, 1): 43.989830, (2, 2): 44.993185, (2, 3): 45.994076, (2, 4): 44.994045,
-    (2, 5): 46.997431, (2, 6): 45.997400, (2, 7): 47.998322, (2, 8): 46.998291,
-    (4, 1): 44.001062, (5, 1): 27.994915, (6, 1): 16.031300, (6, 2): 17.034655,
-    (6, 3): 17.037475, (7, 1): 31.989830, (7, 2): 33.994076, (7, 3): 32.994045,
+    (1, 1): 18.010565,
+    (1, 2): 20.014811,
+    (1, 3): 19.014780,
+    (1, 4): 19.016740,
+    (1, 5): 21.020985,
+    (1, 6): 20.020956,
+    (1, 7): 20.022915,
+    (2, 1): 43.989830,
+    (2, 2): 44.993185,
+    (2, 3): 45.994076,
+    (2, 4): 44.994045,
+    (2, 5): 46.997431,
+    (2, 6): 45.997400,
+    (2, 7): 47.998322,
+    (2, 8): 46.998291,
+    (4, 1): 44.001062,
+    (5, 1): 27.994915,
+    (6, 1): 16.031300,
+    (6, 2): 17.034655,
+    (6, 3): 17.037475,
+    (7, 1): 31.989830,
+    (7, 2): 33.994076,
+    (7, 3): 32.994045,
 }
 
 
@@ -154,7 +171,9 @@ def _parse_cached(path: str, numin: float, numax: float) -> LineList:
         return LineList(*(np.empty(0, dtype=np.int64),) * 2, *(np.empty(0),) * 7)
     bad = [i for i, ln in enumerate(lines) if len(ln) < RECORD_LENGTH]
     if bad:
-        raise HitranFormatError(p, f"{len(bad)} records shorter than 160 characters (first: line {bad[0] + 1})")
+        raise HitranFormatError(
+            p, f"{len(bad)} records shorter than 160 characters (first: line {bad[0] + 1})"
+        )
     block = np.frombuffer(b"".join(ln[:RECORD_LENGTH] for ln in lines), dtype="S1").reshape(-1, RECORD_LENGTH)
     nu = _column(block, 3, 15).astype(np.float64)
     keep = (nu >= numin) & (nu < numax)

@@ -26,7 +26,9 @@ def lsf_sigma_samples(resolving_power: float, step: float) -> float:
     return 1.0 / (resolving_power * FWHM_PER_SIGMA) / step
 
 
-def convolve_resolving_power(y: NDArray[np.float64], resolving_power: float, step: float) -> NDArray[np.float64]:
+def convolve_resolving_power(
+    y: NDArray[np.float64], resolving_power: float, step: float
+) -> NDArray[np.float64]:
     """Convolve samples on a ln(lambda) grid with a Gaussian of FWHM = lambda / R."""
     sigma = lsf_sigma_samples(resolving_power, step)
     return gaussian_filter1d(np.asarray(y, dtype=np.float64), sigma, mode="nearest", truncate=5.0)

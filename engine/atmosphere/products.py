@@ -45,14 +45,23 @@ def telluric_relpath(site: str, month: int) -> str:
 def build_telluric_state(ctx: BuildContext) -> dict[str, Any]:
     """Builder: synthesize one site-month and store tau per species (float32) + the state."""
     p = dict(ctx.params)
-    spec = AtmosphereSpec(site=p["site"], month=int(p["month"]), pwv_ref_mm=float(p["pwv_ref_mm"]),
-                          n_layers=int(p.get("n_layers", 30)))
+    spec = AtmosphereSpec(
+        site=p["site"],
+        month=int(p["month"]),
+        pwv_ref_mm=float(p["pwv_ref_mm"]),
+        n_layers=int(p.get("n_layers", 30)),
+    )
     grid = LogGrid.covering(float(p["min_nm"]), float(p["max_nm"]), NATIVE_STEP)
     t0 = time.perf_counter()
     tau, meta = synthesize(ctx.data, spec, grid, report=ctx.report)
-    meta = {**meta, "synthesis_seconds": round(time.perf_counter() - t0, 2), "species": list(SPECIES),
-            "grid": {"start": grid.start, "n": grid.n, "step": grid.step}, "frame": "vacuum",
-            "quantity": "zenith optical depth at pwv_ref_mm"}
+    meta = {
+        **meta,
+        "synthesis_seconds": round(time.perf_counter() - t0, 2),
+        "species": list(SPECIES),
+        "grid": {"start": grid.start, "n": grid.n, "step": grid.step},
+        "frame": "vacuum",
+        "quantity": "zenith optical depth at pwv_ref_mm",
+    }
     arrays: dict[str, np.ndarray] = {f"tau_{s}": tau[s].astype(np.float32) for s in SPECIES}
     arrays["grid_start"] = np.array(grid.start, dtype=np.int64)
     arrays["grid_n"] = np.array(grid.n, dtype=np.int64)
@@ -69,8 +78,14 @@ def telluric_product(site: str, month: int) -> Product:
         relpath=telluric_relpath(site, month),
         sources=SYNTHESIS_SOURCES,
         builder=build_telluric_state,
-        params={"site": site, "month": month, "min_nm": DEFAULT_MIN_NM, "max_nm": DEFAULT_MAX_NM,
-                "pwv_ref_mm": DEFAULT_PWV_REF_MM, "n_layers": 30},
+        params={
+            "site": site,
+            "month": month,
+            "min_nm": DEFAULT_MIN_NM,
+            "max_nm": DEFAULT_MAX_NM,
+            "pwv_ref_mm": DEFAULT_PWV_REF_MM,
+            "n_layers": 30,
+        },
         description=f"zenith optical depth per species, {site}, month {month:02d}, 350-2500 nm, native grid",
         limitations=LIMITATIONS,
     )

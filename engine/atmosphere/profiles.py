@@ -169,7 +169,9 @@ def mipas_profile(lblrtm_dir: Path, name: str) -> LevelProfile:
     """A MIPAS reference atmosphere (``std``, ``tro``, ``equ``) from the ``lblrtm_continua`` source."""
     path = Path(lblrtm_dir) / "pymolfit" / "data" / "profiles" / "mipas" / f"{name}.fits"
     if not path.exists():
-        raise ProfileError(f"MIPAS profile {name!r} not found at {path}; valid names: std, tro, equ", name=name)
+        raise ProfileError(
+            f"MIPAS profile {name!r} not found at {path}; valid names: std, tro, equ", name=name
+        )
     return _read_mipas(str(path))
 
 
@@ -228,8 +230,11 @@ def site_profile(
 def default_edges_hpa(surface_hpa: float, n_layers: int = 30, n_strat: int = 8) -> NDArray[np.float64]:
     """Layer edges: ``n_layers - n_strat`` equal in P to 100 hPa, then equal in ln P to 0.01 hPa."""
     if n_layers <= n_strat or surface_hpa <= 100.0:
-        raise ProfileError("need n_layers > n_strat and surface pressure > 100 hPa",
-                           n_layers=n_layers, surface_hpa=surface_hpa)
+        raise ProfileError(
+            "need n_layers > n_strat and surface pressure > 100 hPa",
+            n_layers=n_layers,
+            surface_hpa=surface_hpa,
+        )
     tropo = np.linspace(surface_hpa, 100.0, n_layers - n_strat + 1)
     strat = np.geomspace(100.0, 0.01, n_strat + 1)[1:]
     return np.concatenate([tropo, strat])
@@ -258,7 +263,9 @@ def layer_atmosphere(
     sub_levels : int
         Quadrature points per layer (trapezoid in ln P).
     """
-    edges = default_edges_hpa(float(profile.p_hpa[0]), n_layers) if edges_hpa is None else np.asarray(edges_hpa)
+    edges = (
+        default_edges_hpa(float(profile.p_hpa[0]), n_layers) if edges_hpa is None else np.asarray(edges_hpa)
+    )
     if np.any(np.diff(edges) >= 0):
         raise ProfileError("pressure edges must decrease", edges_hpa=edges.tolist())
     lnp_prof = np.log(profile.p_hpa)  # decreasing with z
@@ -296,7 +303,13 @@ def _kitt_surface(suomi_dir: str) -> dict[int, tuple[float, float, int]]:
         year = int(path.stem.split("_")[1])
         data = np.loadtxt(path, usecols=(0, 4, 5), ndmin=2)
         night = (data[:, 0] % 1.0 > 0.1) & (data[:, 0] % 1.0 < 0.5)  # 02:24-12:00 UT = 19:24-05:00 MST
-        ok = night & (data[:, 1] >= 775.0) & (data[:, 1] <= 1000.0) & (data[:, 2] > -50.0) & (data[:, 2] < 50.0)
+        ok = (
+            night
+            & (data[:, 1] >= 775.0)
+            & (data[:, 1] <= 1000.0)
+            & (data[:, 2] > -50.0)
+            & (data[:, 2] < 50.0)
+        )
         start = _dt.date(year, 1, 1).toordinal()
         months = np.array([_dt.date.fromordinal(start + int(d) - 1).month for d in data[ok, 0]])
         for m in range(1, 13):

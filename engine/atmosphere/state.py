@@ -74,7 +74,9 @@ class TelluricState:
         """The state restricted to ``[min_nm, max_nm]`` (views, no copies)."""
         g = self.grid.sub(min_nm, max_nm)
         sl = self.grid.slice_of(g)
-        return dataclasses.replace(self, grid=g, tau=MappingProxyType({k: v[sl] for k, v in self.tau.items()}))
+        return dataclasses.replace(
+            self, grid=g, tau=MappingProxyType({k: v[sl] for k, v in self.tau.items()})
+        )
 
 
 def _built_path(data: DataDir, site: str, month: int) -> tuple[Any, dict[str, Any]]:
@@ -87,8 +89,9 @@ def _built_path(data: DataDir, site: str, month: int) -> tuple[Any, dict[str, An
         # a slice built by tests (other min_nm/max_nm, same everything else) is current too
         side = read_json(path.with_name(path.name + ".json"))
         params = dict(side.get("params", {}))
-        sliced = dataclasses.replace(product, params={**product.params, "min_nm": params.get("min_nm"),
-                                                      "max_nm": params.get("max_nm")})
+        sliced = dataclasses.replace(
+            product, params={**product.params, "min_nm": params.get("min_nm"), "max_nm": params.get("max_nm")}
+        )
         if side.get("key") == sliced.key():
             return path, params
     raise ProductError(
@@ -128,9 +131,13 @@ def load_telluric_state(
         if not grid.contains(lo, hi):
             from engine.grid import GridError
 
-            raise GridError("requested range lies outside the built telluric product; rebuild with a wider "
-                            "min_nm/max_nm", min_nm=lo, max_nm=hi, built_min_nm=grid.min_nm,
-                            built_max_nm=grid.max_nm)
+            raise GridError(
+                "requested range lies outside the built telluric product; rebuild with a wider min_nm/max_nm",
+                min_nm=lo,
+                max_nm=hi,
+                built_min_nm=grid.min_nm,
+                built_max_nm=grid.max_nm,
+            )
         state = state.sub(lo, hi)
     return state
 

@@ -140,8 +140,9 @@ def _profile(data: DataDir, spec: AtmosphereSpec) -> tuple[Site, LevelProfile]:
         clim = kitt_peak_surface_climatology(data.raw("kpno_pwv"))[spec.month]
         p_s = clim[0] if p_s is None else p_s
         t_s = clim[1] if t_s is None else t_s
-    return site, site_profile(base, site, surface_pressure_hpa=p_s, surface_temperature_k=t_s,
-                              surface_vmr=dict(spec.surface_vmr))
+    return site, site_profile(
+        base, site, surface_pressure_hpa=p_s, surface_temperature_k=t_s, surface_vmr=dict(spec.surface_vmr)
+    )
 
 
 def site_layers(data: DataDir, spec: AtmosphereSpec) -> Layers:
@@ -175,12 +176,17 @@ def psg_calibration(
         lines = species_lines(data, s, 1e7 / b - 30.0, 1e7 / a + 30.0)
         t_site = convolve_resolving_power(
             np.exp(-line_optical_depth(lines, layers, s, pf, g, opts.get(s, LBLOptions()))),
-            PSG_RESOLVING_POWER, g.step)
+            PSG_RESOLVING_POWER,
+            g.step,
+        )
         m = (lam > a + 1.0) & (lam < b - 1.0)
         t_site = np.interp(np.log(lam[m]), g.ln_wavelength(), t_site)
         tau_psg = -np.log(np.clip(table[s][m], 1e-300, 1.0))
-        res = minimize_scalar(lambda k, tp=tau_psg, ts=t_site: float(np.sum((np.exp(-k * tp) - ts) ** 2)),
-                              bounds=(1e-3, 20.0), method="bounded")
+        res = minimize_scalar(
+            lambda k, tp=tau_psg, ts=t_site: float(np.sum((np.exp(-k * tp) - ts) ** 2)),
+            bounds=(1e-3, 20.0),
+            method="bounded",
+        )
         out[s] = float(res.x)
     out["n2o"] = 0.5 * (out["co2"] + out["ch4"])
     return out
@@ -188,7 +194,8 @@ def psg_calibration(
 
 #: HITRAN2012 water everywhere (the line list of TAPAS/LBLRTM of the 2010s): for comparisons
 H2O_HITRAN2012_ONLY: dict[str, tuple[tuple[str, str, float, float, str], ...]] = {
-    **LINE_SOURCES, "h2o": (("hitran12_h2o", _H12, 0.0, 1e5, "all"),)
+    **LINE_SOURCES,
+    "h2o": (("hitran12_h2o", _H12, 0.0, 1e5, "all"),),
 }
 
 
@@ -264,6 +271,7 @@ def synthesize(
     for i, s in enumerate(todo):
         lines = species_lines(data, s, numin, numax, line_sources)
         if len(lines):
+
             def sub(f: float, m: str, i: int = i) -> None:
                 rep((i + f) / (len(todo) + 1), m)
 

@@ -89,8 +89,9 @@ class FitResult:
     meta: Mapping[str, Any] = field(default_factory=dict)
 
 
-def _continuum(ratio: NDArray[np.float64], x: NDArray[np.float64], weight: NDArray[np.float64],
-               n_knots: int) -> NDArray[np.float64]:
+def _continuum(
+    ratio: NDArray[np.float64], x: NDArray[np.float64], weight: NDArray[np.float64], n_knots: int
+) -> NDArray[np.float64]:
     """Smooth continuum: weighted least-squares linear spline over ``n_knots`` equal intervals."""
     edges = np.linspace(x[0], x[-1], n_knots + 1)
     idx = np.clip(np.searchsorted(edges, x) - 1, 0, n_knots - 1)
@@ -170,13 +171,21 @@ def fit_model(
         m = model(p)
         return (normalise(m) - m)[use]
 
-    fit = least_squares(resid, np.array([start[n] for n in names], dtype=np.float64),
-                        bounds=(0.0, np.inf), x_scale="jac")
+    fit = least_squares(
+        resid, np.array([start[n] for n in names], dtype=np.float64), bounds=(0.0, np.inf), x_scale="jac"
+    )
     m = model(fit.x)
     obs = normalise(m)
     r = obs - m
-    return FitResult(dict(zip(names, map(float, fit.x), strict=True)), wavelength_nm, obs, m, r,
-                     float(np.sqrt(np.mean(r[use] ** 2))), {"nfev": int(fit.nfev), "n_used": int(use.sum())})
+    return FitResult(
+        dict(zip(names, map(float, fit.x), strict=True)),
+        wavelength_nm,
+        obs,
+        m,
+        r,
+        float(np.sqrt(np.mean(r[use] ** 2))),
+        {"nfev": int(fit.nfev), "n_used": int(use.sum())},
+    )
 
 
 def line_offsets_km_s(
@@ -199,7 +208,7 @@ def line_offsets_km_s(
     restricts the lines (e.g. where water dominates the model depth).
     """
     depth = 1.0 - model
-    peaks, props = find_peaks(depth, height=(min_depth, max_depth), prominence=0.05)
+    peaks, _props = find_peaks(depth, height=(min_depth, max_depth), prominence=0.05)
     minor, _ = find_peaks(depth, height=0.05)
     x = np.log(wavelength_nm)
     out = []
@@ -225,8 +234,13 @@ def line_offsets_km_s(
 DRY = ("ch4", "co2", "n2o", "o2", "o3")
 
 
-def _water_dominated(grid: LogGrid, tau: Mapping[str, NDArray[np.float64]], wavelength_nm: NDArray[np.float64],
-                     params: Mapping[str, float], fraction: float = 0.95) -> NDArray[np.bool_]:
+def _water_dominated(
+    grid: LogGrid,
+    tau: Mapping[str, NDArray[np.float64]],
+    wavelength_nm: NDArray[np.float64],
+    params: Mapping[str, float],
+    fraction: float = 0.95,
+) -> NDArray[np.bool_]:
     x = np.log(wavelength_nm)
     xg = grid.ln_wavelength()
     th = np.interp(x, xg, tau["h2o"]) * params.get("water", 1.0)
@@ -249,23 +263,46 @@ def tapas_paranal_1175(data: Any, path: Path, *, line_sources: Any = None) -> di
         wl = undo_barycentric(wl, float(h["baryvcor"]))
     pwv_ref = 2.0
     spec = AtmosphereSpec(
-        "paranal", int(h["date-obs"].split("/")[1]), pwv_ref_mm=pwv_ref,
-        surface_pressure_hpa=float(h["pambient"]), surface_temperature_k=float(h["tambient"]),
-        surface_vmr={"co2": float(h["vmr_CO2"]) * 1e-6, "ch4": float(h["vmr_CH4"]) * 1e-9,
-                     "n2o": float(h["vmr_N2O"]) * 1e-9},
+        "paranal",
+        int(h["date-obs"].split("/")[1]),
+        pwv_ref_mm=pwv_ref,
+        surface_pressure_hpa=float(h["pambient"]),
+        surface_temperature_k=float(h["tambient"]),
+        surface_vmr={
+            "co2": float(h["vmr_CO2"]) * 1e-6,
+            "ch4": float(h["vmr_CH4"]) * 1e-9,
+            "n2o": float(h["vmr_N2O"]) * 1e-9,
+        },
     )
     grid = LogGrid.covering(wl.min() - 1.0, wl.max() + 1.0)
-    tau, meta = synthesize(data, spec, grid, line_sources=line_sources)
+    tau, _meta = synthesize(data, spec, grid, line_sources=line_sources)
     x_air = float(h["airmass"])
-    fit = fit_model(grid, tau, wl, tr, resolving_power=float(h.get("resPower", 1e5)),
-                    groups={"water": ("h2o",)}, start={"water": x_air}, fixed={"dry": (DRY, x_air)})
+    fit = fit_model(
+        grid,
+        tau,
+        wl,
+        tr,
+        resolving_power=float(h.get("resPower", 1e5)),
+        groups={"water": ("h2o",)},
+        start={"water": x_air},
+        fixed={"dry": (DRY, x_air)},
+    )
     off = line_offsets_km_s(wl, fit.observed, fit.model)
-    return {"fit": fit, "grid": grid, "header": h, "pwv_mm": fit.params["water"] / x_air * pwv_ref,
-            "header_pwv_mm": float(h.get("H2Ocv", "nan")), "rms": fit.rms,
-            "median_offset_km_s": float(np.median(off)), "n_lines": int(off.size)}
+    return {
+        "fit": fit,
+        "grid": grid,
+        "header": h,
+        "pwv_mm": fit.params["water"] / x_air * pwv_ref,
+        "header_pwv_mm": float(h.get("H2Ocv", "nan")),
+        "rms": fit.rms,
+        "median_offset_km_s": float(np.median(off)),
+        "n_lines": int(off.size),
+    }
 
 
-def tapas_paranal_k(data: Any, path: Path, *, band_nm: tuple[float, float] = (2000.0, 2400.0)) -> dict[str, Any]:
+def tapas_paranal_k(
+    data: Any, path: Path, *, band_nm: tuple[float, float] = (2000.0, 2400.0)
+) -> dict[str, Any]:
     """TAPAS Paranal 2000-2500 nm (air wavelengths, converted): fit PWV, then PWV and the dry airmass."""
     from engine.atmosphere.frames import air_to_vacuum_nm, undo_barycentric
     from engine.atmosphere.synthesis import AtmosphereSpec, synthesize
@@ -283,23 +320,49 @@ def tapas_paranal_k(data: Any, path: Path, *, band_nm: tuple[float, float] = (20
     tau, _ = synthesize(data, AtmosphereSpec("paranal", month, pwv_ref_mm=pwv_ref), grid)
     x_air = float(h["airmass"])
     r = float(h.get("resPower", 1e5))
-    fit1 = fit_model(grid, tau, wl, tr, resolving_power=r, groups={"water": ("h2o",)},
-                     start={"water": x_air}, fixed={"dry": (DRY, x_air)})
-    fit2 = fit_model(grid, tau, wl, tr, resolving_power=r, groups={"water": ("h2o",), "dry": DRY},
-                     start={"water": x_air, "dry": x_air})
+    fit1 = fit_model(
+        grid,
+        tau,
+        wl,
+        tr,
+        resolving_power=r,
+        groups={"water": ("h2o",)},
+        start={"water": x_air},
+        fixed={"dry": (DRY, x_air)},
+    )
+    fit2 = fit_model(
+        grid,
+        tau,
+        wl,
+        tr,
+        resolving_power=r,
+        groups={"water": ("h2o",), "dry": DRY},
+        start={"water": x_air, "dry": x_air},
+    )
     cand = _water_dominated(grid, tau, wl, fit2.params)
     off = line_offsets_km_s(wl, fit2.observed, fit2.model, candidates=cand)
-    return {"fit_pwv": fit1, "fit_pwv_dry": fit2, "grid": grid, "header": h,
-            "pwv_mm": fit1.params["water"] / x_air * pwv_ref, "header_pwv_mm": float(h.get("H2Ocv", "nan")),
-            "rms_pwv_only": fit1.rms, "rms_pwv_dry": fit2.rms, "dry_airmass": fit2.params["dry"],
-            "airmass": x_air, "median_offset_km_s": float(np.median(off)), "n_lines": int(off.size)}
+    return {
+        "fit_pwv": fit1,
+        "fit_pwv_dry": fit2,
+        "grid": grid,
+        "header": h,
+        "pwv_mm": fit1.params["water"] / x_air * pwv_ref,
+        "header_pwv_mm": float(h.get("H2Ocv", "nan")),
+        "rms_pwv_only": fit1.rms,
+        "rms_pwv_dry": fit2.rms,
+        "dry_airmass": fit2.params["dry"],
+        "airmass": x_air,
+        "median_offset_km_s": float(np.median(off)),
+        "n_lines": int(off.size),
+    }
 
 
 FTS_BANDS: dict[str, tuple[float, float]] = {"H": (1500.0, 1780.0), "K": (2000.0, 2400.0)}
 
 
-def kitt_peak_fts(data: Any, path: Path, *, month: int = 1, resolving_power: float = 600_000.0,
-                  knots_per_nm: float = 0.2) -> dict[str, Any]:
+def kitt_peak_fts(
+    data: Any, path: Path, *, month: int = 1, resolving_power: float = 600_000.0, knots_per_nm: float = 0.2
+) -> dict[str, Any]:
     """Kitt Peak FTS atlas: per band, fit airmass x PWV (water scale), the dry airmass and a continuum.
 
     Line positions: parabolic centres of isolated, water-dominated lines (>= 95 % of
@@ -316,14 +379,28 @@ def kitt_peak_fts(data: Any, path: Path, *, month: int = 1, resolving_power: flo
         wl, fl = wl_all[m], fl_all[m]
         grid = LogGrid.covering(a - 1.0, b + 1.0)
         tau, _ = synthesize(data, AtmosphereSpec("kitt_peak", month), grid)
-        fit = fit_model(grid, tau, wl, fl, resolving_power=resolving_power,
-                        groups={"water": ("h2o",), "dry": DRY}, start={"water": 1.0, "dry": 1.0},
-                        continuum_knots=int((b - a) * knots_per_nm))
+        fit = fit_model(
+            grid,
+            tau,
+            wl,
+            fl,
+            resolving_power=resolving_power,
+            groups={"water": ("h2o",), "dry": DRY},
+            start={"water": 1.0, "dry": 1.0},
+            continuum_knots=int((b - a) * knots_per_nm),
+        )
         cand = _water_dominated(grid, tau, wl, fit.params)
         off = line_offsets_km_s(wl, fit.observed, fit.model, candidates=cand)
-        out["bands"][band] = {"fit": fit, "grid": grid, "rms": fit.rms, "offsets_km_s": off,
-                              "median_offset_km_s": float(np.median(off)), "n_lines": int(off.size),
-                              "water_scale": fit.params["water"], "dry_airmass": fit.params["dry"]}
+        out["bands"][band] = {
+            "fit": fit,
+            "grid": grid,
+            "rms": fit.rms,
+            "offsets_km_s": off,
+            "median_offset_km_s": float(np.median(off)),
+            "n_lines": int(off.size),
+            "water_scale": fit.params["water"],
+            "dry_airmass": fit.params["dry"],
+        }
     zp = out["bands"]["H"]["median_offset_km_s"]
     out["zero_point_km_s"] = zp
     out["K_offset_after_H_zero_point_km_s"] = float(np.median(out["bands"]["K"]["offsets_km_s"] - zp))

@@ -28,13 +28,27 @@ def register(sub: Any) -> None:
     p.add_argument("--pwv-mm", required=True, type=float, help="precipitable water vapour, mm")
     p.add_argument("--min-nm", required=True, type=float, help="vacuum wavelength, nm")
     p.add_argument("--max-nm", required=True, type=float, help="vacuum wavelength, nm")
-    p.add_argument("--species", nargs="+", choices=SPECIES, default=list(SPECIES),
-                   help="species to include (default all); 'total' is their product")
-    p.add_argument("--resolving-power", type=float, default=None,
-                   help="convolve every column with a Gaussian LSF of FWHM lambda/R")
+    p.add_argument(
+        "--species",
+        nargs="+",
+        choices=SPECIES,
+        default=list(SPECIES),
+        help="species to include (default all); 'total' is their product",
+    )
+    p.add_argument(
+        "--resolving-power",
+        type=float,
+        default=None,
+        help="convolve every column with a Gaussian LSF of FWHM lambda/R",
+    )
     p.add_argument("--velocity-km-s", type=float, default=0.0, help="Doppler shift (positive = redshift)")
-    p.add_argument("-o", "--output", type=Path, default=None,
-                   help="output file (.csv, .fits, .json); default CSV on stdout")
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=None,
+        help="output file (.csv, .fits, .json); default CSV on stdout",
+    )
     p.set_defaults(func=cmd_telluric)
 
 
@@ -57,8 +71,14 @@ def spectrum_columns(args: argparse.Namespace) -> dict[str, np.ndarray]:
 def _write(cols: dict[str, np.ndarray], path: Path | None, meta: dict[str, Any]) -> None:
     if path is None or path.suffix.lower() == ".csv":
         buf = io.StringIO()
-        np.savetxt(buf, np.column_stack(list(cols.values())), delimiter=",", header=",".join(cols),
-                   comments="", fmt=["%.8f"] + ["%.8g"] * (len(cols) - 1))
+        np.savetxt(
+            buf,
+            np.column_stack(list(cols.values())),
+            delimiter=",",
+            header=",".join(cols),
+            comments="",
+            fmt=["%.8f"] + ["%.8g"] * (len(cols) - 1),
+        )
         if path is None:
             sys.stdout.write(buf.getvalue())
         else:
@@ -68,7 +88,9 @@ def _write(cols: dict[str, np.ndarray], path: Path | None, meta: dict[str, Any])
     elif path.suffix.lower() == ".fits":
         from astropy.io import fits
 
-        hdu = fits.BinTableHDU.from_columns([fits.Column(name=k, format="D", array=v) for k, v in cols.items()])
+        hdu = fits.BinTableHDU.from_columns(
+            [fits.Column(name=k, format="D", array=v) for k, v in cols.items()]
+        )
         for k, v in meta.items():
             hdu.header[k[:8].upper()] = v
         hdu.header["FRAME"] = "vacuum"
@@ -80,9 +102,15 @@ def _write(cols: dict[str, np.ndarray], path: Path | None, meta: dict[str, Any])
 def cmd_telluric(args: argparse.Namespace) -> int:
     try:
         cols = spectrum_columns(args)
-        meta = {"site": args.site, "month": args.month, "airmass": args.airmass, "pwv_mm": args.pwv_mm,
-                "resolving_power": args.resolving_power or 0.0, "velocity_km_s": args.velocity_km_s,
-                "frame": "vacuum"}
+        meta = {
+            "site": args.site,
+            "month": args.month,
+            "airmass": args.airmass,
+            "pwv_mm": args.pwv_mm,
+            "resolving_power": args.resolving_power or 0.0,
+            "velocity_km_s": args.velocity_km_s,
+            "frame": "vacuum",
+        }
         _write(cols, args.output, meta)
     except ProductError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -23,9 +23,15 @@ def _flat_pf() -> PartitionFunction:
 def _lines(nu: list[float], sw: float = 1e-21) -> LineList:
     n = len(nu)
     return LineList(
-        mol=np.ones(n, dtype=np.int64), iso=np.ones(n, dtype=np.int64), nu=np.array(nu),
-        sw=np.full(n, sw), gamma_air=np.linspace(0.03, 0.1, n), gamma_self=np.full(n, 0.4),
-        elower=np.zeros(n), n_air=np.full(n, 0.7), delta_air=np.full(n, -0.01),
+        mol=np.ones(n, dtype=np.int64),
+        iso=np.ones(n, dtype=np.int64),
+        nu=np.array(nu),
+        sw=np.full(n, sw),
+        gamma_air=np.linspace(0.03, 0.1, n),
+        gamma_self=np.full(n, 0.4),
+        elower=np.zeros(n),
+        n_air=np.full(n, 0.7),
+        delta_air=np.full(n, -0.01),
     )
 
 

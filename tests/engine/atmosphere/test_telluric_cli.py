@@ -23,8 +23,21 @@ def cli_data(built_slices: DataDir, monkeypatch: pytest.MonkeyPatch) -> DataDir:
     return built_slices
 
 
-ARGS = ["telluric", "--site", "kitt_peak", "--month", "7", "--airmass", "1.3", "--pwv-mm", "6",
-        "--min-nm", "1181", "--max-nm", "1183"]
+ARGS = [
+    "telluric",
+    "--site",
+    "kitt_peak",
+    "--month",
+    "7",
+    "--airmass",
+    "1.3",
+    "--pwv-mm",
+    "6",
+    "--min-nm",
+    "1181",
+    "--max-nm",
+    "1183",
+]
 
 
 def test_csv(cli_data: DataDir, tmp_path: Path) -> None:

@@ -33,8 +33,9 @@ def test_tapas_paranal_1175_1202(atm_data: DataDir, shared_data: Callable[[str],
 
 def test_tapas_paranal_1175_same_line_list(atm_data: DataDir, shared_data: Callable[[str], Path]) -> None:
     """With TAPAS's generation of water lines (HITRAN2012) positions agree to < 0.05 km/s."""
-    r = tapas_paranal_1175(atm_data, shared_data("tellurics/tapas_paranal_1175-1202nm.ipac"),
-                           line_sources=H2O_HITRAN2012_ONLY)
+    r = tapas_paranal_1175(
+        atm_data, shared_data("tellurics/tapas_paranal_1175-1202nm.ipac"), line_sources=H2O_HITRAN2012_ONLY
+    )
     assert r["rms"] < 0.01
     assert abs(r["median_offset_km_s"]) < 0.05
 
