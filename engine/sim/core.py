@@ -47,7 +47,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 
 from engine.constants import C_M_S
-from engine.sim.orders import OrderGeometry, lsf_matrix, shift_taps, shift_weights
+from engine.sim.orders import BandedLSF, OrderGeometry, shift_taps, shift_weights
 
 __all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
 
@@ -56,7 +56,9 @@ FloatArray = NDArray[np.float64]
 #: Bins of telluric depth for the forward-model residual statistics (figure 8).
 N_DEPTH_BINS = 50
 _BISECT_ITER = 52
-_GN_TOL = 1e-10  # samples and optical-depth scale
+_GN_TOL_V_M_S = 1e-6  # Gauss-Newton stops when |dv| < 1 um/s ...
+_GN_TOL_ALPHA = 1e-7  # ... and every |d alpha| < 1e-7
+_MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
 
 
 @dataclass(frozen=True)
@@ -134,59 +136,72 @@ class OrderResult:
     resid_sumsq: Mapping[str, FloatArray]
     resid_count: FloatArray
     fm_iterations: Mapping[str, int]
+    n_pix: int = 0
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
 
 # --------------------------------------------------------------------------- building blocks
 
 
-def _shift_star(task: OrderTask, delta: FloatArray, derivative: bool = False) -> FloatArray:
-    """``S(x_i - delta_n)`` (or its delta-derivative) on the segment, shape (nights, seg_n)."""
-    n = task.geom.seg_n
-    j = np.floor(delta).astype(np.int64)
-    w, dw = shift_weights(delta - j, task.spline_order)
-    ww = dw if derivative else w
-    view = sliding_window_view(task.coef, n)
-    out = np.zeros((delta.size, n))
-    for k, m in enumerate(shift_taps(task.spline_order)):
-        rows = task.geom.seg_start - j - m - task.coef_start
+class _Shifter:
+    """B-spline Doppler shifts of the stellar spectrum on one order's native segment.
+
+    Row ``q`` of ``V`` holds the coefficients shifted by the integer ``j = j_lo + q``:
+    ``V[q, i] = c[seg_start + i - j]``; then ``S(x_i - delta) = sum_m w_m(phi) V[J + m - j_lo, i]``.
+    """
+
+    def __init__(self, task: OrderTask, j_lo: int, j_hi: int) -> None:
+        n = task.geom.seg_n
+        view = sliding_window_view(task.coef, n)
+        rows = task.geom.seg_start - np.arange(j_lo, j_hi + 1) - task.coef_start
         if rows.min() < 0 or rows.max() >= view.shape[0]:
-            raise ValueError(f"order {task.geom.index}: stellar shift outside the coefficient window")
-        out += ww[:, k, None] * view[rows]
-    return out
+            raise ValueError(f"order {task.geom.index}: shifts {j_lo}..{j_hi} exceed the coefficient window")
+        self.v = np.ascontiguousarray(view[rows])
+        self.j_lo, self.j_hi = j_lo, j_hi
+        self.order = task.spline_order
+        self.taps = shift_taps(task.spline_order)
+
+    def valid(self, delta: FloatArray) -> NDArray[np.bool_]:
+        j = np.floor(delta)
+        return (j + self.taps[0] >= self.j_lo) & (j + self.taps[-1] <= self.j_hi)
+
+    def __call__(self, delta: FloatArray, derivative: bool = False) -> tuple[FloatArray, FloatArray | None]:
+        j = np.floor(delta).astype(np.int64)
+        w, dw = shift_weights(delta - j, self.order)
+        q0 = j + self.taps[0] - self.j_lo
+        nt = self.taps.size
+        if q0.min() < 0 or q0.max() + nt > self.v.shape[0]:
+            raise ValueError("stellar shift outside the precomputed range")
+        s = np.empty((delta.size, self.v.shape[1]))
+        ds = np.empty_like(s) if derivative else None
+        for k in range(delta.size):
+            blk = self.v[q0[k]: q0[k] + nt]
+            np.dot(w[k], blk, out=s[k])
+            if ds is not None:
+                np.dot(dw[k], blk, out=ds[k])
+        return s, ds
 
 
-def _optical_depth(tau: FloatArray, scale: FloatArray, month: NDArray[np.int64],
-                   weights: FloatArray | None = None) -> FloatArray:
-    """``sum_s a_ns w_s tau_(month_n, s)``, shape (nights, seg_n)."""
-    a = scale if weights is None else scale * weights
-    out = np.empty((scale.shape[0], tau.shape[2]))
+def _optical_depth(tau: FloatArray, coeff: FloatArray, month: NDArray[np.int64]) -> FloatArray:
+    """``sum_s coeff_ns tau_(month_n, s)``, shape (nights, seg_n)."""
+    out = np.empty((coeff.shape[0], tau.shape[2]))
     for m in np.unique(month):
         sel = month == m
-        out[sel] = a[sel] @ tau[m - 1]
+        out[sel] = coeff[sel] @ tau[m - 1]
     return out
 
 
-def _templates(task: OrderTask, kt: object, j_lo: int, j_hi: int) -> FloatArray:
-    """``U_j = K c(x - j)`` for integer shifts j_lo..j_hi, shape (n_shift, n_pix)."""
-    n = task.geom.seg_n
-    view = sliding_window_view(task.coef, n)
-    rows = task.geom.seg_start - np.arange(j_lo, j_hi + 1) - task.coef_start
-    if rows.min() < 0 or rows.max() >= view.shape[0]:
-        raise ValueError(f"order {task.geom.index}: CCF templates outside the coefficient window")
-    return np.asarray(np.ascontiguousarray(view[rows]) @ kt)
-
-
-def ccf_shift(obs: FloatArray, u: FloatArray, j_lo: int, center: FloatArray, window: float,
+def ccf_shift(p: FloatArray, g: FloatArray, j_lo: int, center: FloatArray, window: float,
               order: int) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Peak of the Pearson CCF of each row of ``obs`` with the shifted template.
+    """Peak of the Pearson CCF of observed spectra with the continuously shifted template.
 
     Parameters
     ----------
-    obs : ndarray, shape (nights, n_pix)
-        Observed (or divided) spectra.
-    u : ndarray, shape (n_shift, n_pix)
-        Templates of integer shifts ``j_lo, j_lo+1, ...`` (spline-coefficient shifts).
+    p : ndarray, shape (nights, n_shift)
+        ``<o_n, U'_j>``: correlations of each (divided) observed order with the
+        mean-subtracted templates of integer shifts ``j = j_lo, j_lo+1, ...``.
+    g : ndarray, shape (n_shift, n_shift)
+        Gram matrix ``<U'_j, U'_k>``.
     center, window : ndarray, float
         Search window ``center +- window`` (samples) per night.
     order : int
@@ -195,15 +210,14 @@ def ccf_shift(obs: FloatArray, u: FloatArray, j_lo: int, center: FloatArray, win
     Returns
     -------
     delta : ndarray
-        Shift maximising the CCF (samples), to ~1e-14 samples.
+        Shift maximising ``C(delta) = sum_m w_m P_(J+m) / sqrt(w^T G w)`` (samples):
+        best integer shift, then bisection of ``dC/ddelta = 0`` (52 halvings of a
+        2-sample bracket: 4e-16 samples).
     edge : ndarray of bool
         True where the maximum lies on the window's edge (unreliable).
     """
-    up = u - u.mean(axis=1, keepdims=True)
-    p = obs @ up.T  # (nights, n_shift)
-    g = up @ up.T
     taps = shift_taps(order)
-    nn = obs.shape[0]
+    nn = p.shape[0]
     rows = np.arange(nn)
 
     def value_and_slope(delta: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -212,13 +226,12 @@ def ccf_shift(obs: FloatArray, u: FloatArray, j_lo: int, center: FloatArray, win
         cols = j[:, None] + taps[None, :] - j_lo
         pc = p[rows[:, None], cols]
         gc = g[cols[:, :, None], cols[:, None, :]]
+        gw = np.einsum("nmk,nk->nm", gc, w)
         num = np.einsum("nm,nm->n", w, pc)
-        den2 = np.einsum("nm,nmk,nk->n", w, gc, w)
+        den2 = np.einsum("nm,nm->n", w, gw)
         dnum = np.einsum("nm,nm->n", dw, pc)
-        dden2 = 2.0 * np.einsum("nm,nmk,nk->n", dw, gc, w)
-        val = num / np.sqrt(den2)
-        slope = dnum * den2 - 0.5 * num * dden2  # sign of dC/ddelta
-        return val, slope
+        dden2 = 2.0 * np.einsum("nm,nm->n", dw, gw)
+        return num / np.sqrt(den2), dnum * den2 - 0.5 * num * dden2
 
     k_lo = np.ceil(center - window).astype(np.int64)
     nk = int(np.max(np.floor(center + window).astype(np.int64) - k_lo)) + 1
@@ -260,161 +273,228 @@ def photon_sigma_snr1(flux: FloatArray, dflux_dx: FloatArray,
 # --------------------------------------------------------------------------- forward model
 
 
-def _forward_model(task: OrderTask, kt: object, obs: FloatArray, tau: FloatArray, scale: FloatArray,
-                   fit: NDArray[np.bool_], delta0: FloatArray) -> tuple[FloatArray, FloatArray, int]:
-    """Gauss-Newton fit of (delta, alpha_fit) per night; returns delta, residuals, iterations."""
-    nn = obs.shape[0]
+@dataclass
+class _FMStats:
+    iterations: int = 0
+    unconverged: int = 0
+    out_of_window: int = 0
+
+
+def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: FloatArray, coeff: FloatArray,
+                   month: NDArray[np.int64], fit: NDArray[np.bool_], delta0: FloatArray, max_iter: int,
+                   tol_delta: float, stats: _FMStats) -> tuple[FloatArray, FloatArray]:
+    """Gauss-Newton fit of (delta, alpha_fit) for a chunk of nights.
+
+    Returns the fitted shifts (NaN where the fit left the search window) and the
+    flux residuals ``obs - model`` at the solution.
+    """
+    nn, n_nat = obs.shape[0], tau.shape[2]
     fit_idx = np.flatnonzero(fit)
-    frozen = np.where(fit, 0.0, 1.0)
-    tau_frozen = _optical_depth(tau, scale, task.month, frozen) if np.any(~fit) else None
-    npar = 1 + fit_idx.size
-    theta = np.zeros((nn, npar))
+    nf = fit_idx.size
+    od_frozen = _optical_depth(tau, np.where(fit, 0.0, coeff), month)
+    tau_fit = np.empty((nn, nf, n_nat))  # a_ns tau_s of each fitted species and night
+    for q, s in enumerate(fit_idx):
+        for m in np.unique(month):
+            sel = month == m
+            tau_fit[sel, q] = coeff[sel, s, None] * tau[m - 1, s][None, :]
+    theta = np.zeros((nn, 1 + nf))
     theta[:, 0] = delta0
     theta[:, 1:] = 1.0
     active = np.ones(nn, dtype=bool)
     resid = np.zeros_like(obs)
-    iters = 0
-    # per-species optical depth of each night (fitted species only), (n_fit, nights, seg)
-    tau_fit = np.stack([_optical_depth(tau[:, [s], :], scale[:, [s]], task.month) for s in fit_idx]) \
-        if fit_idx.size else np.zeros((0, nn, task.geom.seg_n))
-    for it in range(task.fm_max_iter + 1):
+    bad = np.zeros(nn, dtype=bool)
+    for it in range(max_iter + 1):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
-        iters = it
-        d = theta[idx, 0]
-        s = _shift_star(task, d)
-        ds = _shift_star(task, d, derivative=True)
-        od = np.zeros((idx.size, task.geom.seg_n)) if tau_frozen is None else tau_frozen[idx].copy()
-        for q in range(fit_idx.size):
-            od += theta[idx, 1 + q, None] * tau_fit[q, idx]
-        t = np.exp(-od)
-        st = s * t
-        blocks = [st, ds * t] + [-st * tau_fit[q, idx] for q in range(fit_idx.size)]
-        out = np.asarray(np.concatenate(blocks, axis=0) @ kt).reshape(npar + 1, idx.size, -1)
-        r = obs[idx] - out[0]
+        every = idx.size == nn
+        tf = tau_fit if every else tau_fit[idx]
+        stats.iterations = max(stats.iterations, it)
+        last = it == max_iter
+        s, ds = shifter(theta[idx, 0], derivative=not last)
+        od = od_frozen.copy() if every else od_frozen[idx]
+        if nf:
+            od += np.matmul(theta[idx, None, 1:], tf)[:, 0, :]
+        t = np.exp(np.negative(od, out=od), out=od)
+        st = np.multiply(s, t, out=s)
+        r = obs[idx] - lsf(st)
         resid[idx] = r
-        if it == task.fm_max_iter:
+        if last:
+            stats.unconverged += idx.size
             break
-        jac = out[1:]
-        a = np.einsum("pnj,qnj->npq", jac, jac)
-        b = np.einsum("pnj,nj->np", jac, r)
-        step = np.linalg.solve(a, b[..., None])[..., 0]
+        assert ds is not None
+        jac = np.empty((idx.size, 1 + nf, lsf.n_pix))
+        jac[:, 0] = lsf(np.multiply(ds, t, out=ds))
+        if nf:
+            prod = np.multiply(st[:, None, :], tf).reshape(idx.size * nf, n_nat)
+            jac[:, 1:] = -lsf(prod).reshape(idx.size, nf, lsf.n_pix)
+        a = np.matmul(jac, jac.transpose(0, 2, 1))
+        b = np.matmul(jac, r[:, :, None])[..., 0]
+        step = _solve_scaled(a, b)
         step[:, 0] = np.clip(step[:, 0], -1.0, 1.0)  # at most one sample per iteration
         theta[idx] += step
-        done = np.all(np.abs(step) < _GN_TOL, axis=1)
-        active[idx[done]] = False
-    return theta[:, 0], resid, iters
+        ok = shifter.valid(theta[idx, 0])
+        if not np.all(ok):
+            bad[idx[~ok]] = True
+            active[idx[~ok]] = False
+            theta[idx[~ok], 0] = delta0[idx[~ok]]
+        conv = (np.abs(step[:, 0]) < tol_delta) & np.all(np.abs(step[:, 1:]) < _GN_TOL_ALPHA, axis=1)
+        active[idx[conv]] = False
+    stats.out_of_window += int(bad.sum())
+    return np.where(bad, np.nan, theta[:, 0]), resid
 
 
-def _species_depth(task: OrderTask, kt: object, tau: FloatArray, scale: FloatArray) -> FloatArray:
+def _solve_scaled(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Batched normal equations ``a x = b`` with Jacobi scaling and a 1e-12 ridge.
+
+    Columns are scaled to unit diagonal, so the ridge is relative and does not
+    bias well-conditioned fits (1e-12 of the curvature); a parameter with an
+    all-zero Jacobian column (no lines left) gets a zero step instead of a
+    singular matrix.
+    """
+    d = np.sqrt(np.einsum("npp->np", a))
+    d = np.where(d > 0.0, d, 1.0)
+    an = a / (d[:, :, None] * d[:, None, :])
+    an = an + 1e-12 * np.eye(a.shape[1])[None]
+    return np.linalg.solve(an, (b / d)[..., None])[..., 0] / d
+
+
+def _species_depth(lsf: BandedLSF, tau: FloatArray, coeff: FloatArray,
+                   month: NDArray[np.int64]) -> FloatArray:
     """Max over nights of each species' LSF-convolved depth ``1 - K exp(-a_max tau)``."""
-    ns = tau.shape[1]
-    depth = np.zeros(ns)
-    for m in np.unique(task.month):
-        amax = scale[task.month == m].max(axis=0)  # (ns,)
-        t = np.exp(-amax[:, None] * tau[m - 1])
-        conv = np.asarray(t @ kt)
+    depth = np.zeros(tau.shape[1])
+    for m in np.unique(month):
+        amax = coeff[month == m].max(axis=0)
+        conv = lsf(np.exp(-amax[:, None] * tau[m - 1]))
         depth = np.maximum(depth, 1.0 - conv.min(axis=1))
     return depth
 
 
 # --------------------------------------------------------------------------- the unit of work
 
+_CCF_NAMES = ("ccf_no_correction", "ccf_division", "ccf_division_mismatch")
 
-def run_order(task: OrderTask) -> OrderResult:
-    """All requested methods for one order over all nights (the unit of work)."""
+
+def run_order(task: OrderTask, *, chunk: int = 32) -> OrderResult:
+    """All requested methods for one order over all nights (the unit of work).
+
+    Nights are processed in chunks of ``chunk`` so the native-resolution arrays of a
+    chunk stay in cache (an execution detail: results do not depend on it).  BLAS
+    runs single-threaded inside (``threadpoolctl`` when installed): the matrices are
+    small, parallelism comes from running orders in processes, and multi-threaded
+    BLAS spinning on a shared machine slows small products by 10-40x.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it BLAS keeps its own threading
+        return _run_order(task, chunk)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run_order(task, chunk)
+
+
+def _run_order(task: OrderTask, chunk: int) -> OrderResult:
     geom, h = task.geom, task.step
-    kt = lsf_matrix(geom, h, task.truncation_sigma)
-    warnings: list[str] = []
-    nn = task.delta_obs.size
+    lsf = BandedLSF(geom, h, task.truncation_sigma)
     methods = task.methods
-
-    # observation
-    s_obs = _shift_star(task, task.delta_obs)
-    t_true = np.exp(-_optical_depth(task.tau_true, task.scale_true, task.month))
-    obs = np.asarray((s_obs * t_true) @ kt)
-    if task.noise_snr > 0.0:
-        rng = np.random.default_rng(np.random.SeedSequence(list(task.noise_seed)))
-        obs = obs + rng.standard_normal(obs.shape) * np.sqrt(np.maximum(obs, 0.0)) / task.noise_snr
-    tconv_true = np.asarray(t_true @ kt)
-    del s_obs
+    nn = task.delta_obs.size
+    taps = shift_taps(task.spline_order)
+    d_rest = task.rapidity_injected / h
+    j_lo = math.floor(min(task.delta_center.min() - task.window_samples, d_rest)) + int(taps[0]) - 2
+    j_hi = math.floor(max(task.delta_center.max() + task.window_samples, d_rest)) + int(taps[-1]) + 2
+    shifter = _Shifter(task, j_lo, j_hi)
+    u = lsf(shifter.v)  # templates of integer shifts
+    up = u - u.mean(axis=1, keepdims=True)
+    gram = up @ up.T
 
     # photon limit: the star at the injected velocity, no BC
-    d0 = np.array([task.rapidity_injected / h])
-    f0 = np.asarray(_shift_star(task, d0) @ kt)[0]
-    df0 = np.asarray(_shift_star(task, d0, derivative=True) @ kt)[0] / h
-    tmean = tconv_true.mean(axis=0)
+    s0, ds0 = shifter(np.array([d_rest]), derivative=True)
+    assert ds0 is not None
+    f0, df0 = lsf(s0)[0], lsf(ds0)[0] / h
+
+    need_true_div = "ccf_division" in methods or "forward_model" in methods
+    need_mism = "ccf_division_mismatch" in methods or "forward_model_mismatch" in methods
+    fm = [m for m in ("forward_model", "forward_model_mismatch") if m in methods]
+    fit: dict[str, NDArray[np.bool_]] = {}
+    depth_true = _species_depth(lsf, task.tau_true, task.scale_true, task.month)
+    for name in fm:
+        depth = depth_true if name == "forward_model" else _species_depth(
+            lsf, task.tau_mismatch, task.scale_mismatch, task.month)
+        fit[name] = depth > _MIN_FIT_DEPTH if task.fit_microtellurics else depth >= task.microtelluric_depth
+
+    edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
+    resid_count = np.zeros(N_DEPTH_BINS)
+    resid_sumsq = {m: np.zeros(N_DEPTH_BINS) for m in fm}
+    deltas = {m: np.full(nn, np.nan) for m in (*_CCF_NAMES, *fm)}
+    tsum = np.zeros(geom.n_pix)
+    max_depth = 0.0
+    edge_count = dict.fromkeys(_CCF_NAMES, 0)
+    stats = {m: _FMStats() for m in fm}
+    rng = np.random.default_rng(np.random.SeedSequence(list(task.noise_seed))) if task.noise_snr > 0 else None
+    tol_delta = _GN_TOL_V_M_S / (C_M_S * h)
+
+    for c0 in range(0, nn, chunk):
+        sl = slice(c0, min(c0 + chunk, nn))
+        month = task.month[sl]
+        center = task.delta_center[sl]
+        s, _ = shifter(task.delta_obs[sl])
+        t_true = np.exp(-_optical_depth(task.tau_true, task.scale_true[sl], month))
+        obs = lsf(s * t_true)
+        del s
+        if rng is not None:
+            obs = obs + rng.standard_normal(obs.shape) * np.sqrt(np.maximum(obs, 0.0)) / task.noise_snr
+        tconv = lsf(t_true)
+        del t_true
+        tsum += tconv.sum(axis=0)
+        depth_pix = 1.0 - tconv
+        max_depth = max(max_depth, float(depth_pix.max()))
+        bins = np.clip(np.digitize(depth_pix, edges) - 1, 0, N_DEPTH_BINS - 1).ravel()
+        resid_count += np.bincount(bins, minlength=N_DEPTH_BINS)
+        spectra = {}
+        if "ccf_no_correction" in methods:
+            spectra["ccf_no_correction"] = obs
+        if need_true_div:
+            spectra["ccf_division"] = obs / tconv
+        if need_mism:
+            t_m = np.exp(-_optical_depth(task.tau_mismatch, task.scale_mismatch[sl], month))
+            spectra["ccf_division_mismatch"] = obs / lsf(t_m)
+            del t_m
+        for name, o in spectra.items():
+            d, edge = ccf_shift(o @ up.T, gram, j_lo, center, task.window_samples, task.spline_order)
+            edge_count[name] += int(edge.sum())
+            deltas[name][sl] = np.where(edge, np.nan, d)
+        for name in fm:
+            mism = name == "forward_model_mismatch"
+            start = deltas["ccf_division_mismatch" if mism else "ccf_division"][sl]
+            d_fm, resid = _forward_model(
+                lsf, shifter, obs, task.tau_mismatch if mism else task.tau_true,
+                task.scale_mismatch[sl] if mism else task.scale_true[sl], month, fit[name],
+                np.where(np.isfinite(start), start, center), task.fm_max_iter, tol_delta, stats[name])
+            deltas[name][sl] = d_fm
+            resid_sumsq[name] += np.bincount(bins, weights=(resid * resid).ravel(), minlength=N_DEPTH_BINS)
+
+    warnings: list[str] = []
+    for name in _CCF_NAMES:
+        if name in methods and edge_count[name]:
+            warnings.append(f"order {geom.index} {name}: CCF peak at the search-window edge on "
+                            f"{edge_count[name]} nights (error beyond the window; NaN)")
+    for name, st in stats.items():
+        if st.unconverged:
+            warnings.append(f"order {geom.index} {name}: Gauss-Newton not converged on {st.unconverged} "
+                            f"nights after fm_max_iter={task.fm_max_iter}")
+        if st.out_of_window:
+            warnings.append(f"order {geom.index} {name}: fit left the search window on "
+                            f"{st.out_of_window} nights (NaN)")
+    tmean = tsum / max(nn, 1)
     photon = {
         "none": photon_sigma_snr1(f0, df0),
         "T": photon_sigma_snr1(f0, df0, tmean),
         "T2": photon_sigma_snr1(f0, df0, tmean * tmean),
     }
-
-    # CCF templates
-    taps = shift_taps(task.spline_order)
-    j_lo = math.floor(task.delta_center.min() - task.window_samples) + int(taps.min()) - 2
-    j_hi = math.floor(task.delta_center.max() + task.window_samples) + int(taps.max()) + 2
-    u = _templates(task, kt, j_lo, j_hi)
-
-    def ccf(o: FloatArray, name: str) -> FloatArray:
-        d, edge = ccf_shift(o, u, j_lo, task.delta_center, task.window_samples, task.spline_order)
-        if np.any(edge):
-            warnings.append(f"order {geom.index} {name}: CCF peak at the search-window edge on "
-                            f"{int(edge.sum())} nights (error beyond the window; NaN)")
-            d = np.where(edge, np.nan, d)
-        return d
-
-    need_mism = any(m in methods for m in ("ccf_division_mismatch", "forward_model_mismatch"))
-    tconv_mism = None
-    if need_mism:
-        t_m = np.exp(-_optical_depth(task.tau_mismatch, task.scale_mismatch, task.month))
-        tconv_mism = np.asarray(t_m @ kt)
-        del t_m
-
-    deltas: dict[str, FloatArray] = {}
-    if "ccf_no_correction" in methods:
-        deltas["ccf_no_correction"] = ccf(obs, "ccf_no_correction")
-    if "ccf_division" in methods or "forward_model" in methods:
-        deltas["ccf_division"] = ccf(obs / tconv_true, "ccf_division")
-    if need_mism and tconv_mism is not None:
-        deltas["ccf_division_mismatch"] = ccf(obs / tconv_mism, "ccf_division_mismatch")
-
-    # forward models
-    edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
-    depth_pix = 1.0 - tconv_true
-    bins = np.clip(np.digitize(depth_pix, edges) - 1, 0, N_DEPTH_BINS - 1)
-    resid_count = np.bincount(bins.ravel(), minlength=N_DEPTH_BINS).astype(np.float64)
-    resid_sumsq: dict[str, FloatArray] = {}
-    fitted: dict[str, NDArray[np.bool_]] = {}
-    iters: dict[str, int] = {}
-    depth_true = _species_depth(task, kt, task.tau_true, task.scale_true)
-    for name, tau, scale, start in (
-        ("forward_model", task.tau_true, task.scale_true, "ccf_division"),
-        ("forward_model_mismatch", task.tau_mismatch, task.scale_mismatch, "ccf_division_mismatch"),
-    ):
-        if name not in methods:
-            continue
-        depth = depth_true if tau is task.tau_true else _species_depth(task, kt, tau, scale)
-        fit = depth > 0.0 if task.fit_microtellurics else depth >= task.microtelluric_depth
-        fitted[name] = fit
-        d_start = np.where(np.isfinite(deltas[start]), deltas[start], task.delta_center)
-        d_fm, resid, n_it = _forward_model(task, kt, obs, tau, scale, fit, d_start)
-        iters[name] = n_it
-        if n_it >= task.fm_max_iter:
-            warnings.append(f"order {geom.index} {name}: Gauss-Newton stopped at "
-                            f"fm_max_iter={task.fm_max_iter}")
-        deltas[name] = d_fm
-        resid_sumsq[name] = np.bincount(bins.ravel(), weights=(resid * resid).ravel(), minlength=N_DEPTH_BINS)
-
-    rv: dict[str, FloatArray] = {}
-    for name in methods:
-        x = (deltas[name] - task.delta_bc) * h
-        rv[name] = _rv_error(x, task.rapidity_injected)
+    rv = {name: _rv_error((deltas[name] - task.delta_bc) * h, task.rapidity_injected) for name in methods}
     return OrderResult(
-        index=geom.index, rv_m_s=rv, photon_sigma_snr1_m_s=photon,
-        max_depth=float(depth_pix.max()) if nn else 0.0, species_max_depth=depth_true,
-        fitted=fitted, resid_sumsq=resid_sumsq, resid_count=resid_count, fm_iterations=iters,
+        index=geom.index, rv_m_s=rv, photon_sigma_snr1_m_s=photon, max_depth=max_depth,
+        species_max_depth=depth_true, fitted=fit, resid_sumsq=resid_sumsq, resid_count=resid_count,
+        fm_iterations={m: st.iterations for m, st in stats.items()}, n_pix=geom.n_pix,
         warnings=tuple(warnings),
     )
 

@@ -49,6 +49,7 @@ from scipy.interpolate import BSpline
 from engine.constants import C_KM_S
 
 __all__ = [
+    "BandedLSF",
     "OrderGeometry",
     "lsf_matrix",
     "order_edges_nm",
@@ -136,20 +137,13 @@ def order_geometry(index: int, lo_nm: float, hi_nm: float, resolving_power: floa
 
 
 def lsf_matrix(geom: OrderGeometry, step: float, truncation_sigma: float) -> sp.csc_array:
-    """``K.T`` of one order as a CSC array (native samples x pixels).
+    """``K.T`` of one order as a sparse CSC array (native samples x pixels).
 
-    Returned transposed so that ``X @ K.T`` maps a (nights, native) block to
-    (nights, pixels) without copies.
+    The sparse reference of :class:`BandedLSF` (used as the oracle in tests):
+    ``X @ lsf_matrix(...)`` maps a (nights, native) block to (nights, pixels).
     """
-    reach = truncation_sigma * geom.sigma_x
-    u0 = geom.pixel_x / step - geom.seg_start  # pixel centre in segment sample units
-    lo = np.ceil(u0 - reach / step).astype(np.int64)
-    width = int(np.max(np.floor(u0 + reach / step).astype(np.int64) - lo)) + 1
-    cols = lo[:, None] + np.arange(width)[None, :]
-    d = (cols - u0[:, None]) * step / geom.sigma_x
-    w = np.exp(-0.5 * d * d)
-    w[np.abs(d) > truncation_sigma] = 0.0
-    w /= w.sum(axis=1, keepdims=True)
+    lo, w = _lsf_rows(geom, step, truncation_sigma)
+    cols = lo[:, None] + np.arange(w.shape[1])[None, :]
     rows = np.broadcast_to(np.arange(geom.n_pix)[:, None], cols.shape)
     keep = w > 0.0
     k = sp.csr_array((w[keep], (rows[keep], cols[keep])), shape=(geom.n_pix, geom.seg_n))
@@ -190,3 +184,57 @@ def shift_weights(phi: FloatArray, order: int) -> tuple[FloatArray, FloatArray]:
     dw = -np.nan_to_num(db(u))
     shape = (*np.shape(phi), u.shape[1])
     return w.reshape(shape), dw.reshape(shape)
+
+
+def _lsf_rows(geom: OrderGeometry, step: float, truncation_sigma: float
+              ) -> tuple[NDArray[np.int64], FloatArray]:
+    """First native column and normalised Gaussian weights of each pixel's LSF row."""
+    reach = truncation_sigma * geom.sigma_x
+    u0 = geom.pixel_x / step - geom.seg_start
+    lo = np.ceil(u0 - reach / step).astype(np.int64)
+    width = int(np.max(np.floor(u0 + reach / step).astype(np.int64) - lo)) + 1
+    d = (lo[:, None] + np.arange(width)[None, :] - u0[:, None]) * step / geom.sigma_x
+    w = np.exp(-0.5 * d * d)
+    w[np.abs(d) > truncation_sigma] = 0.0
+    w /= w.sum(axis=1, keepdims=True)
+    return lo, w
+
+
+class BandedLSF:
+    """The operator K of one order applied as dense pixel blocks (BLAS).
+
+    K is banded (each pixel row spans ~2 T sigma of native samples), so blocks of
+    ``block`` consecutive pixels touch a short run of native columns; each block is
+    a small dense matrix and ``X @ K.T`` is a loop of GEMMs on column slices of X,
+    with no copies of X.  Equal to :func:`lsf_matrix` to rounding (tested).
+
+    Parameters
+    ----------
+    geom : OrderGeometry
+    step : float
+    truncation_sigma : float
+    block : int
+        Pixels per block (32: blocks of ~125 columns stay in cache).
+    """
+
+    def __init__(self, geom: OrderGeometry, step: float, truncation_sigma: float, block: int = 32) -> None:
+        lo, w = _lsf_rows(geom, step, truncation_sigma)
+        width = w.shape[1]
+        self.n_pix = geom.n_pix
+        self.n_native = geom.seg_n
+        self.blocks: list[tuple[int, int, int, int, FloatArray]] = []
+        for b0 in range(0, geom.n_pix, block):
+            b1 = min(b0 + block, geom.n_pix)
+            c0, c1 = int(lo[b0]), int(lo[b1 - 1]) + width
+            m = np.zeros((c1 - c0, b1 - b0))
+            for j in range(b0, b1):
+                m[lo[j] - c0: lo[j] - c0 + width, j - b0] = w[j]
+            self.blocks.append((b0, b1, c0, c1, m))
+
+    def __call__(self, x: FloatArray) -> FloatArray:
+        """``K`` applied to each row of ``x`` (shape (n, n_native)) -> (n, n_pix)."""
+        x2 = np.atleast_2d(x)
+        out = np.empty((x2.shape[0], self.n_pix))
+        for b0, b1, c0, c1, m in self.blocks:
+            np.matmul(x2[:, c0:c1], m, out=out[:, b0:b1])
+        return out if np.ndim(x) == 2 else out[0]

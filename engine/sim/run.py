@@ -185,6 +185,7 @@ def run_simulation(
         "resid_depth_edges": np.linspace(0.0, 1.0, N_DEPTH_BINS + 1),
         "resid_count": np.stack([r.resid_count for r in results]),
         "hour_angle_h": np.asarray(nights.hour_angle_h),
+        "pixels_per_order": np.array([r.n_pix for r in results], dtype=np.int64),
     }
     for m in ("forward_model", "forward_model_mismatch"):
         if m in config.methods:

@@ -1,0 +1,73 @@
+"""Controls: without tellurics every method returns the injected shift; the perfect
+forward model returns it with tellurics too; execution knobs never change results."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.sim import METHODS, SimulationConfig, analytic_inputs, run_simulation
+
+MM_S = 1e-3  # m/s
+
+BASE = dict(min_nm=1000.0, max_nm=1016.0, n_orders=2, n_nights=40)
+
+
+@pytest.mark.parametrize("v_inj", [-10.0, -3.7, 0.0, 0.42, 10.0])
+def test_no_tellurics_every_method_returns_injected(v_inj: float) -> None:
+    cfg = SimulationConfig(**BASE, include_tellurics=False, injected_rv_m_s=v_inj)
+    res = run_simulation(cfg, analytic_inputs(cfg, star_lines_per_nm=3.0))
+    assert res.methods == METHODS
+    for m in METHODS:
+        err = res.rv_m_s[m]
+        assert err.shape == (40, 2)
+        assert np.all(np.isfinite(err)), m
+        assert np.max(np.abs(err)) < MM_S, (m, np.max(np.abs(err)))
+
+
+def test_perfect_forward_model_with_tellurics_and_30_km_s_bc() -> None:
+    cfg = SimulationConfig(**BASE, bc_amplitude_km_s=30.0, injected_rv_m_s=3.0,
+                           methods=("ccf_no_correction", "ccf_division", "forward_model"))
+    res = run_simulation(cfg, analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines_per_nm=1.0))
+    fm = res.rv_m_s["forward_model"]
+    assert np.sqrt(np.mean(fm**2)) < MM_S
+    assert np.max(np.abs(fm)) < MM_S
+    # the tellurics are real: uncorrected CCF errors are far above the control
+    assert np.nanmax(res.rms_m_s("ccf_no_correction")) > 1000 * np.max(np.abs(fm))
+    assert res.extras["max_telluric_depth"].max() > 0.3
+
+
+def test_microtelluric_freezing_and_fit_option() -> None:
+    lines = {"h2o": ([1005.0, 1009.0], [0.5, 0.3]), "o2": ([1003.0], [0.002])}  # o2 is micro-telluric
+    kw = dict(**BASE, methods=("forward_model", "forward_model_mismatch"))
+    cfg = SimulationConfig(**kw)
+    res = run_simulation(cfg, analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines=lines))
+    species = list(cfg.species)
+    fitted = res.extras["fitted__forward_model"]
+    assert fitted[0, species.index("h2o")] and not fitted[0, species.index("o2")]
+    assert res.extras["species_max_depth"][0, species.index("o2")] < cfg.microtelluric_depth
+    assert np.max(np.abs(res.rv_m_s["forward_model"])) < MM_S
+    cfg2 = cfg.replace(fit_microtellurics=True)
+    res2 = run_simulation(cfg2, analytic_inputs(cfg2, star_lines_per_nm=3.0, telluric_lines=lines))
+    assert res2.extras["fitted__forward_model"][0, species.index("o2")]
+    assert np.max(np.abs(res2.rv_m_s["forward_model"])) < MM_S
+
+
+def test_workers_and_chunking_do_not_change_results() -> None:
+    cfg = SimulationConfig(**BASE)
+    inputs = analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines_per_nm=0.5)
+    a = run_simulation(cfg, inputs, workers=1)
+    b = run_simulation(cfg, inputs, workers=2)
+    assert a.key == b.key
+    for m in METHODS:
+        np.testing.assert_array_equal(a.rv_m_s[m], b.rv_m_s[m])
+
+
+def test_progress_reports_stages() -> None:
+    cfg = SimulationConfig(**{**BASE, "n_nights": 5}, methods=("ccf_no_correction",))
+    seen: list[tuple[str, float]] = []
+    run_simulation(cfg, analytic_inputs(cfg), progress=lambda s, f, m: seen.append((s, f)))
+    stages = [s for s, _ in seen]
+    assert stages[0] == "nights" and stages[-1] == "assemble"
+    fr = [f for s, f in seen if s == "orders"]
+    assert fr[0] == 0.0 and fr[-1] == 1.0 and fr == sorted(fr)
