@@ -26,6 +26,8 @@ TELLURIC_SITES = ("kitt_peak", "maunakea")
 DEFAULT_MIN_NM = 350.0
 DEFAULT_MAX_NM = 2500.0
 DEFAULT_PWV_REF_MM = 5.0
+#: bump when the synthesis physics changes: part of the products' staleness key
+SYNTHESIS_VERSION = 1
 
 LIMITATIONS = (
     "CH4, CO2 beyond 1.8 um and N2O (1.4-2.5 um) come from the NASA PSG per-species transmittance "
@@ -85,6 +87,7 @@ def telluric_product(site: str, month: int) -> Product:
             "max_nm": DEFAULT_MAX_NM,
             "pwv_ref_mm": DEFAULT_PWV_REF_MM,
             "n_layers": 30,
+            "synthesis_version": SYNTHESIS_VERSION,
         },
         description=f"zenith optical depth per species, {site}, month {month:02d}, 350-2500 nm, native grid",
         limitations=LIMITATIONS,
