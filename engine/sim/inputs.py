@@ -27,6 +27,7 @@ from engine.constants import C_KM_S
 from engine.grid import NATIVE_STEP, LogGrid
 
 __all__ = [
+    "REALISTIC_BANDS_NM",
     "SPECIES",
     "InputsError",
     "SimulationInputs",
@@ -183,6 +184,18 @@ def input_margin_km_s(bc_amplitude_km_s: float, ccf_window_km_s: float,
 
 # --------------------------------------------------------------------------- analytic
 
+#: Approximate absorption bands of the Earth's atmosphere (nm) for band-structured
+#: analytic tellurics (benchmarks): where each species has lines deeper than ~1%.
+REALISTIC_BANDS_NM: dict[str, tuple[tuple[float, float], ...]] = {
+    "h2o": ((585.0, 600.0), (645.0, 660.0), (690.0, 740.0), (780.0, 850.0), (890.0, 990.0),
+            (1080.0, 1200.0), (1300.0, 1500.0), (1750.0, 2050.0), (2300.0, 2500.0)),
+    "o2": ((627.0, 634.0), (686.0, 697.0), (759.0, 772.0), (1260.0, 1280.0)),
+    "co2": ((1430.0, 1450.0), (1570.0, 1620.0), (1990.0, 2100.0)),
+    "ch4": ((1630.0, 1700.0), (2200.0, 2500.0)),
+    "n2o": ((2250.0, 2300.0),),
+    "o3": ((500.0, 700.0),),
+}
+
 
 def gaussian_line_optical_depth(
     grid: LogGrid, centers_nm: Sequence[float] | FloatArray, tau0: Sequence[float] | FloatArray,
@@ -243,6 +256,7 @@ def analytic_inputs(
     pwv_ref_mm: float = 4.0,
     n_pwv_samples: int = 200,
     margin_km_s: float | None = None,
+    telluric_bands: Mapping[str, Sequence[tuple[float, float]]] | None = None,
 ) -> SimulationInputs:
     """Small analytic star and telluric spectra made of Gaussian lines.
 
@@ -256,7 +270,9 @@ def analytic_inputs(
     ``star_lines=(centres_nm, depths)`` and ``telluric_lines={species: (centres_nm,
     tau0)}`` replace the random draws (analytic tests).  Monthly PWV samples are
     log-normal (sigma 0.5 dex-e) around a seasonal median peaking in August
-    (Kitt Peak monsoon).
+    (Kitt Peak monsoon).  ``telluric_bands={species: [(lo_nm, hi_nm), ...]}`` keeps a
+    species' random lines inside its absorption bands (:data:`REALISTIC_BANDS_NM`
+    mimics the Earth's; benchmarks use it).
 
     Parameters
     ----------
@@ -291,6 +307,11 @@ def analytic_inputs(
         tl: dict[str, tuple[FloatArray, FloatArray]] = {}
         for sp in species:
             cc = draw_centres(telluric_lines_per_nm)
+            if telluric_bands is not None:
+                inside = np.zeros(cc.size, dtype=bool)
+                for b_lo, b_hi in telluric_bands.get(sp, ()):
+                    inside |= (cc >= b_lo) & (cc <= b_hi)
+                cc = cc[inside]
             tl[sp] = (cc, np.exp(rng.uniform(math.log(1e-3), math.log(telluric_tau_max), cc.size)))
     else:
         tl = {sp: (np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))

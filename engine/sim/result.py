@@ -96,6 +96,7 @@ class SimulationResult:
     extras: Mapping[str, NDArray[Any]] = field(default_factory=dict)
     provenance: Mapping[str, Any] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    _memo: dict[tuple[str, str], FloatArray] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_orders(self) -> int:
@@ -122,7 +123,12 @@ class SimulationResult:
         """
         rv = self._method(method)
         about = about or self.config.rms_about
-        return _rms(rv, about, axis=0)
+        key = (method, about)
+        if key not in self._memo:  # per-order figures are reused by every range query
+            out = _rms(rv, about, axis=0)
+            out.setflags(write=False)
+            self._memo[key] = out
+        return self._memo[key]
 
     def photon_sigma_m_s(self, snr: float) -> FloatArray:
         """Per-order photon-limited sigma at continuum SNR ``snr`` per pixel (m/s)."""
@@ -133,6 +139,8 @@ class SimulationResult:
 
 def _rms(x: FloatArray, about: str, axis: int = 0) -> FloatArray:
     ok = np.isfinite(x)
+    if ok.all():
+        return np.sqrt(np.mean(x * x, axis=axis)) if about == "zero" else np.std(x, axis=axis)
     n = ok.sum(axis=axis)
     xz = np.where(ok, x, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -243,10 +251,12 @@ def budget(
             rm = np.nan_to_num(rms[m][idx], nan=np.inf)
             w = 1.0 / (sig_w2[idx] + rm * rm)
             ok = np.isfinite(rv)
-            ww = np.where(ok, w[None, :], 0.0)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                v = np.where(ok, rv, 0.0) @ w / ww.sum(axis=1) if np.all(ok) else \
-                    (np.where(ok, rv, 0.0) * ww).sum(axis=1) / ww.sum(axis=1)
+            if ok.all():
+                v = rv @ (w / w.sum())
+            else:
+                ww = np.where(ok, w[None, :], 0.0)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    v = (np.where(ok, rv, 0.0) * ww).sum(axis=1) / ww.sum(axis=1)
             v.setflags(write=False)
             nightly[m] = v
             fin = v[np.isfinite(v)]
