@@ -51,10 +51,10 @@ def main() -> int:
         for _ in range(n):
             budget(res, ranges[:1])
         per = (time.perf_counter() - t0) / n
+        names = ("EFE_VIS", "EFE_NIR", "B", "V", "R", "I", "Z", "Y", "J", "H", "K")
         t0 = time.perf_counter()
         for _ in range(n):
-            budget(res, [resolve_range(s) for s in ("EFE_VIS", "EFE_NIR", "B", "V", "R", "I", "Z", "Y", "J", "H",
-                                                     "K")])
+            budget(res, [resolve_range(s) for s in names])
         per_all = (time.perf_counter() - t0) / n
     print(f"cache load (npz, 365 x 230 x 5): {t_load * 1e3:.1f} ms")
     print(f"first range query on a freshly loaded result (per-order RMS computed): {t_cold * 1e3:.2f} ms")
