@@ -109,9 +109,8 @@ def fit_continuum(
     if np.any(np.diff(wave) <= 0) or np.any(~np.isfinite(f)) or np.any(f <= 0):
         raise ValueError("wave_nm must increase strictly and flux must be finite and > 0")
     x = np.log(wave)
-    xe, fe = _envelope(x, f, envelope_ln_width)
-    if xe.size < 3:
-        xe, fe = x, f
+    # at least 8 envelope bins, also for short ranges
+    xe, fe = _envelope(x, f, min(envelope_ln_width, (x[-1] - x[0]) / 8))
     we, le = np.exp(xe), np.log(fe)
 
     def resid(p: NDArray[np.float64], w: NDArray[np.float64], lf: NDArray[np.float64]) -> NDArray[np.float64]:
