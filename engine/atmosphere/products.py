@@ -5,7 +5,8 @@
 optical depth per species at the reference PWV on the native grid (float32,
 compressed), the grid (``grid_start``, ``grid_n``, ``grid_step``), and in its
 metadata the atmospheric state (layer P, T, VMRs, columns, PWV_ref, surface state).
-Parameters ``min_nm``/``max_nm`` (default 350-2500 nm) let tests build slices.
+Parameters ``min_nm``/``max_nm`` (default 348-2512 nm: 350-2500 nm plus a velocity
+margin for shifted and convolved simulation inputs) let tests build slices.
 """
 
 from __future__ import annotations
@@ -23,19 +24,21 @@ from engine.grid import NATIVE_STEP, LogGrid
 __all__ = ["TELLURIC_SITES", "build_telluric_state", "products", "telluric_product", "telluric_relpath"]
 
 TELLURIC_SITES = ("kitt_peak", "maunakea")
-DEFAULT_MIN_NM = 350.0
-DEFAULT_MAX_NM = 2500.0
+#: 350-2500 nm plus about 1500 km/s of margin for the simulation's Doppler shifts and LSF wings
+DEFAULT_MIN_NM = 348.0
+DEFAULT_MAX_NM = 2512.0
 DEFAULT_PWV_REF_MM = 5.0
 #: bump when the synthesis physics changes: part of the products' staleness key
 SYNTHESIS_VERSION = 1
 
 LIMITATIONS = (
     "CH4, CO2 beyond 1.8 um and N2O (1.4-2.5 um) come from the NASA PSG per-species transmittance "
-    "(R=100k, sea-level template) rescaled to the site column: their line shapes there are PSG's, "
-    "not the site's, and smoothed to R=100k. O3 has continua only (Chappuis/Huggins), no lines. "
-    "No CO. Site profiles are MIPAS climatologies scaled to the site (Kitt Peak: measured monthly "
-    "night-time surface P and T; Maunakea: the tropical climatology, the same for every month). "
-    "Line mixing and non-Voigt line shapes are neglected."
+    "(R=100k), scaled to the site by a fit to the site's own HITRAN CO2/CH4 bands near 1.6 um: "
+    "their line shapes there are PSG's (smoothed to R=100k), not the site's. PSG ends at 2500 nm: "
+    "CH4/CO2/N2O are zero in the 2500-2512 nm margin. O3 has continua only (Chappuis/Huggins), "
+    "no lines. No CO. Site profiles are MIPAS climatologies scaled to the site (Kitt Peak: "
+    "measured monthly night-time surface P and T; Maunakea: the tropical climatology, the same "
+    "for every month). Line mixing and non-Voigt line shapes are neglected."
 )
 
 
@@ -89,7 +92,7 @@ def telluric_product(site: str, month: int) -> Product:
             "n_layers": 30,
             "synthesis_version": SYNTHESIS_VERSION,
         },
-        description=f"zenith optical depth per species, {site}, month {month:02d}, 350-2500 nm, native grid",
+        description=f"zenith optical depth per species, {site}, month {month:02d}, 348-2512 nm, native grid",
         limitations=LIMITATIONS,
     )
 

@@ -33,7 +33,7 @@ from engine.constants import C_KM_S
 from engine.data.layout import DataDir
 from engine.data.products import ProductError, product_status
 from engine.data.store import load_arrays, read_json
-from engine.grid import LogGrid
+from engine.grid import GridError, LogGrid
 
 __all__ = ["TelluricState", "TransmissionError", "load_telluric_state", "shift_spectrum", "transmission"]
 
@@ -118,28 +118,27 @@ def load_telluric_state(
         raise ValueError(f"month must be 1..12, got {month!r}")
     path, _ = _built_path(data, site, int(month))
     arrays, meta = load_arrays(path)
-    grid = LogGrid(int(arrays["grid_start"]), int(arrays["grid_n"]), float(arrays["grid_step"]))
-    tau = {}
-    for s in SPECIES:
-        a = arrays[f"tau_{s}"].astype(np.float64)
-        a.setflags(write=False)
-        tau[s] = a
-    state = TelluricState(site, int(month), grid, MappingProxyType(tau), float(meta["pwv_ref_mm"]), meta)
+    full = LogGrid(int(arrays["grid_start"]), int(arrays["grid_n"]), float(arrays["grid_step"]))
+    grid = full
     if min_nm is not None or max_nm is not None:
-        lo = grid.min_nm if min_nm is None else float(min_nm)
-        hi = grid.max_nm if max_nm is None else float(max_nm)
-        if not grid.contains(lo, hi):
-            from engine.grid import GridError
-
+        lo = full.min_nm if min_nm is None else float(min_nm)
+        hi = full.max_nm if max_nm is None else float(max_nm)
+        if not full.contains(lo, hi):
             raise GridError(
                 "requested range lies outside the built telluric product; rebuild with a wider min_nm/max_nm",
                 min_nm=lo,
                 max_nm=hi,
-                built_min_nm=grid.min_nm,
-                built_max_nm=grid.max_nm,
+                built_min_nm=full.min_nm,
+                built_max_nm=full.max_nm,
             )
-        state = state.sub(lo, hi)
-    return state
+        grid = full.sub(lo, hi)
+    sl = full.slice_of(grid)
+    tau = {}
+    for s in SPECIES:
+        a = arrays[f"tau_{s}"][sl].astype(np.float64)  # slice first: only the requested range in float64
+        a.setflags(write=False)
+        tau[s] = a
+    return TelluricState(site, int(month), grid, MappingProxyType(tau), float(meta["pwv_ref_mm"]), meta)
 
 
 def shift_spectrum(y: NDArray[np.float64], velocity_km_s: float, step: float) -> NDArray[np.float64]:
