@@ -34,7 +34,7 @@ def main() -> None:
         t0 = time.perf_counter()
         last = [0.0]
 
-        def progress(pid: str, frac: float, msg: str, t0: float = t0) -> None:
+        def progress(pid: str, frac: float, msg: str, t0: float = t0, last: list[float] = last) -> None:
             now = time.perf_counter()
             if now - last[0] > 30 or frac >= 1.0:
                 last[0] = now

@@ -32,7 +32,9 @@ def rotation_profile(dv_km_s: NDArray[np.float64], vsini_km_s: float, epsilon: f
     return g / (np.pi * vsini_km_s * (1.0 - epsilon / 3.0))
 
 
-def rotation_kernel(vsini_km_s: float, epsilon: float, dv_km_s: float, *, oversample: int = 64) -> NDArray[np.float64]:
+def rotation_kernel(
+    vsini_km_s: float, epsilon: float, dv_km_s: float, *, oversample: int = 64
+) -> NDArray[np.float64]:
     """Discrete kernel of the rotation profile for samples ``dv_km_s`` apart (sums to 1).
 
     Raises

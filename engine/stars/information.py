@@ -15,6 +15,7 @@ would see it; ``dI/dv`` is the centred finite difference on that pixel grid.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -57,7 +58,7 @@ def information_per_chunk(
     edges = np.arange(wave[0], wave[-1] + chunk_nm, chunk_nm)
     idx = np.searchsorted(wave, edges)
     centres, sig = [], []
-    for a, b in zip(idx[:-1], idx[1:], strict=True):
+    for a, b in itertools.pairwise(idx):
         if b - a < 8:
             continue
         centres.append(0.5 * (wave[a] + wave[b - 1]))

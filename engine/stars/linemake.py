@@ -191,7 +191,9 @@ def read_linemake(
         raise ValueError(f"tio_mode must be 'renormalise' or 'natural', got {tio_mode!r}")
     for name in files:
         if not (Path(data_dir) / name).exists():
-            raise ValueError(f"line list {Path(data_dir) / name} not found; run `telluric-rv data build --only stars`")
+            raise ValueError(
+                f"line list {Path(data_dir) / name} not found; run `telluric-rv data build --only stars`"
+            )
     full = _read_all(str(Path(data_dir).resolve()), tuple(files), tio_mode)
     lo = -np.inf if min_nm is None else min_nm
     hi = np.inf if max_nm is None else max_nm

@@ -178,7 +178,8 @@ class MarcsGrid:
             return None
         # scaled-solar first ([alpha/Fe] = 0: the grid here has it at every [M/H]), then
         # computed models over gap-filled ones (".filled"), then the standard vmicro
-        rank = [(abs(self.alpha[r]), f.endswith(".filled"), abs(self.vmicro[r] - (1.0 if plane_parallel else 2.0)))
+        vstd = 1.0 if plane_parallel else 2.0
+        rank = [(abs(self.alpha[r]), f.endswith(".filled"), abs(self.vmicro[r] - vstd))
                 for r, f in zip(rows, self.filename[rows], strict=True)]
         return int(rows[min(range(len(rows)), key=lambda k: rank[k])])
 

@@ -54,7 +54,9 @@ class ContinuumFit:
     n_sections: int
 
 
-def _envelope(x: NDArray[np.float64], f: NDArray[np.float64], width: float) -> tuple[NDArray[np.float64], ...]:
+def _envelope(
+    x: NDArray[np.float64], f: NDArray[np.float64], width: float
+) -> tuple[NDArray[np.float64], ...]:
     edges = np.arange(x[0], x[-1] + width, width)
     idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, edges.size - 1)
     order = np.lexsort((-f, idx))  # within each bin, the largest flux first
@@ -161,7 +163,9 @@ def fit_continuum(
                         sections_refined=refined, n_sections=centres.size)
 
 
-def normalise(wave_nm: NDArray[np.float64], flux: NDArray[np.float64], **kwargs: float) -> NDArray[np.float64]:
+def normalise(
+    wave_nm: NDArray[np.float64], flux: NDArray[np.float64], **kwargs: float
+) -> NDArray[np.float64]:
     """``flux / continuum`` with :func:`fit_continuum` (keyword options passed on)."""
     fit = fit_continuum(wave_nm, flux, **kwargs)
     return np.asarray(flux, dtype=np.float64) / fit.continuum

@@ -86,7 +86,7 @@ def phoenix_filename(teff: float, logg: float, mh: float) -> str:
     'PHOENIX-ACES-AGSS-COND-2011/Z-0.0/lte03500-4.50-0.0.PHOENIX-ACES-AGSS-COND-2011-HiRes.fits'
     """
     z = _z_text(mh)
-    return f"{_LIB}/Z{z}/lte{int(round(teff)):05d}-{logg:.2f}{z}.{_LIB}-HiRes.fits"
+    return f"{_LIB}/Z{z}/lte{round(teff):05d}-{logg:.2f}{z}.{_LIB}-HiRes.fits"
 
 
 class PhoenixGrid:
@@ -153,7 +153,8 @@ class PhoenixGrid:
                         h.update(block)
         except (urllib.error.URLError, OSError) as exc:
             raise PhoenixError(f"could not download {url}: {exc}. PHOENIX needs network access to "
-                               "the server; offline, use the synthesis or user-file sources.", url=url) from exc
+                               "the server; offline, use the synthesis or user-file sources.",
+                               url=url) from exc
 
     # -------------------------------------------------------------- spectra
     def wavelength_nm(self) -> NDArray[np.float64]:
@@ -198,13 +199,15 @@ class PhoenixGrid:
         """Interpolated flux on an anchored log grid of ``step`` covering ``[min_nm, max_nm]``."""
         wave = self.wavelength_nm()
         if not (wave[0] <= min_nm and max_nm <= wave[-1]):
-            raise PhoenixError(f"{min_nm}-{max_nm} nm outside the PHOENIX range {wave[0]:.1f}-{wave[-1]:.1f} nm")
+            raise PhoenixError(
+                f"{min_nm}-{max_nm} nm outside the PHOENIX range {wave[0]:.1f}-{wave[-1]:.1f} nm"
+            )
         flux = np.zeros_like(wave)
         for (t, g, z), w in self.bracket(teff, logg, mh):
             flux += w * self.read_flux(t, g, z)
         grid = LogGrid.covering(min_nm, max_nm, step)
         grid = grid.sub(max(min_nm, wave[0]), min(max_nm, wave[-1]))
-        inside = LogGrid(start=grid.start + (1 if grid.min_nm < wave[0] else 0),
-                         n=grid.n - (1 if grid.min_nm < wave[0] else 0) - (1 if grid.max_nm > wave[-1] else 0),
-                         step=step)
+        cut_lo = 1 if grid.min_nm < wave[0] else 0
+        cut_hi = 1 if grid.max_nm > wave[-1] else 0
+        inside = LogGrid(start=grid.start + cut_lo, n=grid.n - cut_lo - cut_hi, step=step)
         return inside, np.interp(inside.wavelength_nm(), wave, flux)

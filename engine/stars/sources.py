@@ -114,7 +114,8 @@ class UserFileSource:
         grid = LogGrid.covering(lo, hi, NATIVE_STEP)
         grid = LogGrid(start=grid.start + 1, n=grid.n - 2, step=NATIVE_STEP)
         values = np.interp(grid.wavelength_nm(), wave, flux)
-        return finalise(grid, values, preset, normalisation="none" if self.normalised else "blackbody_powerlaw",
+        norm = "none" if self.normalised else "blackbody_powerlaw"
+        return finalise(grid, values, preset, normalisation=norm,
                         out_min_nm=min_nm, out_max_nm=max_nm,
                         meta={"source": "user_file", "path": str(self.path), "frame": self.frame,
                               "wavelength_unit": self.wavelength_unit})

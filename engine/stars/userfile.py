@@ -55,7 +55,8 @@ def _pick(names: list[str], wanted: str | None, candidates: tuple[str, ...], wha
 
 def _check_unit(declared: u.UnitBase | None, stated: u.UnitBase, path: Path) -> None:
     if declared is not None and declared != u.dimensionless_unscaled and declared != stated:
-        raise UserSpectrumError(path, f"the file declares wavelength unit {declared}, but {stated} was stated; "
+        raise UserSpectrumError(path, f"the file declares wavelength unit {declared}, but {stated} "
+                                "was stated; "
                                 "state the file's unit")
 
 
@@ -92,7 +93,9 @@ def read_spectrum_file(
         unit = u.Unit(wavelength_unit)
         scale = float((1 * unit).to_value(u.nm))
     except (ValueError, u.UnitConversionError, TypeError) as exc:
-        raise UserSpectrumError(path, f"wavelength_unit {wavelength_unit!r} is not a length unit: {exc}") from exc
+        raise UserSpectrumError(
+            path, f"wavelength_unit {wavelength_unit!r} is not a length unit: {exc}"
+        ) from exc
     name = path.name.lower()
     if name.endswith((".fits", ".fit", ".fits.gz", ".fts")):
         wave, flux = _read_fits(path, unit, wavelength_column, flux_column)

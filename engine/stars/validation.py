@@ -73,7 +73,7 @@ def window_offsets_km_s(
     """
     w = grid.wavelength_nm()
     dv = grid.velocity_step_km_s
-    max_lag = int(math.ceil(max_lag_km_s / dv))
+    max_lag = math.ceil(max_lag_km_s / dv)
     centres, offsets = [], []
     for a in np.arange(w[0], w[-1] - window_nm / 2, window_nm):
         m = (w >= a) & (w < a + window_nm)

@@ -39,7 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--max-nm", type=float, required=True, metavar="B")
     p.add_argument("--resolving-power", type=float, metavar="R", help="Gaussian LSF of this R")
     p.add_argument("--workers", type=int, default=2, help="synthesis processes (default 2)")
-    p.add_argument("-o", "--output", type=Path, help="output file (.csv, .fits, .json); default CSV on stdout")
+    p.add_argument("-o", "--output", type=Path,
+                   help="output file (.csv, .fits, .json); default CSV on stdout")
     p.set_defaults(func=run)
 
 

@@ -95,7 +95,8 @@ def test_presets_contract() -> None:
 def test_finalise_native_grid_readonly_and_cut() -> None:
     grid = LogGrid.covering(1500.0, 1510.0, 2e-6)
     x = grid.ln_wavelength()
-    flux = planck_lambda(grid.wavelength_nm(), 3500.0) * (1 - 0.5 * np.exp(-0.5 * ((x - x.mean()) / 4e-6) ** 2))
+    line = 1 - 0.5 * np.exp(-0.5 * ((x - x.mean()) / 4e-6) ** 2)
+    flux = planck_lambda(grid.wavelength_nm(), 3500.0) * line
     spec = finalise(grid, flux, STARS["M2V"], out_min_nm=1501.0, out_max_nm=1509.0)
     assert isinstance(spec, StellarSpectrum)
     assert spec.grid.step == NATIVE_STEP

@@ -26,9 +26,8 @@ LINE_NM = 1000.5  # vacuum
 def _phoenix_flux(wave_a: np.ndarray, teff: float) -> np.ndarray:
     w = wave_a / 10.0
     depth = 0.5 + (teff - 3500.0) / 1000.0  # line depth varies linearly with Teff
-    return (planck_lambda(w, teff) * 1e-12 * (1 - depth * np.exp(-0.5 * ((w - LINE_NM) / 0.004) ** 2))).astype(
-        np.float32
-    )
+    line = 1 - depth * np.exp(-0.5 * ((w - LINE_NM) / 0.004) ** 2)
+    return (planck_lambda(w, teff) * 1e-12 * line).astype(np.float32)
 
 
 @pytest.fixture()
@@ -51,7 +50,8 @@ def phoenix_server(tmp_path: Path) -> Iterator[tuple[str, Path, list[str]]]:
         def log_message(self, *args: object) -> None:
             requests.append(self.path)
 
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Handler, directory=str(root)))
+    handler = functools.partial(Handler, directory=str(root))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
@@ -145,7 +145,8 @@ def test_user_file_source(tmp_path: Path) -> None:
     star = StarPreset("user", 5772.0, 4.44, 0.0, vsini_km_s=0.0)
     spec = UserFileSource(p, "Angstrom", "air", normalised=True).spectrum(star, 600.3, 600.8)
     assert spec.grid.step == 1e-6
-    assert spec.wavelength_nm()[np.argmin(spec.flux)] == pytest.approx(float(air_to_vacuum_nm(600.5)), abs=3e-4)
+    line_vac = float(air_to_vacuum_nm(600.5))
+    assert spec.wavelength_nm()[np.argmin(spec.flux)] == pytest.approx(line_vac, abs=3e-4)
     assert spec.flux.min() == pytest.approx(0.4, abs=5e-3)
     with pytest.raises(ValueError, match="covers"):
         UserFileSource(p, "Angstrom", "air").spectrum(star, 700.0, 701.0)

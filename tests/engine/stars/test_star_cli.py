@@ -31,7 +31,8 @@ def test_preset_without_product_explains(cli_data: DataDir, capsys: pytest.Captu
 
 
 def test_bad_range_and_missing_logg(cli_data: DataDir, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["star", "--teff", "3500", "--logg", "4.5", "--mh", "0", "--min-nm", "5", "--max-nm", "4"]) == 2
+    bad = ["star", "--teff", "3500", "--logg", "4.5", "--mh", "0", "--min-nm", "5", "--max-nm", "4"]
+    assert main(bad) == 2
     with pytest.raises(SystemExit):
         main(["star", "--teff", "3500", "--min-nm", "1000", "--max-nm", "1001"])
 

@@ -61,7 +61,7 @@ def data(tmp_path_factory: pytest.TempPathFactory, real_data_dir: DataDir) -> Da
 )
 def test_against_synthmag(data: DataDir, shared_data, band: str, lo: float, hi: float, fname: str) -> None:  # type: ignore[no-untyped-def]
     wr, fr = read_synthmag(shared_data(f"stars/{fname}"))
-    spec, true = synthesize_star(data, REF_STAR, lo, hi, normalisation="synthesis_continuum")
+    spec, _ = synthesize_star(data, REF_STAR, lo, hi, normalisation="synthesis_continuum")
     w = spec.wavelength_nm()
     ref = np.interp(w, wr, fr)
     ours = lsf_gaussian(spec.grid, np.asarray(spec.flux), 50_000.0)
