@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from engine.atmosphere.climate import read_kitt_peak_pwv
 from engine.atmosphere.synthesis import SPECIES, SYNTHESIS_SOURCES, AtmosphereSpec, synthesize
 from engine.data.products import BuildContext, Product
 from engine.data.store import save_arrays
@@ -27,9 +28,13 @@ TELLURIC_SITES = ("kitt_peak", "maunakea")
 #: 350-2500 nm plus about 1500 km/s of margin for the simulation's Doppler shifts and LSF wings
 DEFAULT_MIN_NM = 348.0
 DEFAULT_MAX_NM = 2512.0
-DEFAULT_PWV_REF_MM = 5.0
+#: reference PWV: the month's median of the measured Kitt Peak record (night-time), for both
+#: sites: the simulated nights draw their PWV from that record, so f_h2o = PWV/PWV_ref stays
+#: near 1 and the water self-broadening is right for typical nights of the month (with a fixed
+#: 5 mm, July's 22 mm nights would have 10 % too narrow self-broadened widths)
+DEFAULT_PWV_REF = "kitt_peak_monthly_median"
 #: bump when the synthesis physics changes: part of the products' staleness key
-SYNTHESIS_VERSION = 1
+SYNTHESIS_VERSION = 2
 
 LIMITATIONS = (
     "CH4, CO2 beyond 1.8 um and N2O (1.4-2.5 um) come from the NASA PSG per-species transmittance "
@@ -47,13 +52,23 @@ def telluric_relpath(site: str, month: int) -> str:
     return f"tellurics/{site}/{month:02d}.npz"
 
 
+def _pwv_ref_mm(ctx: BuildContext, value: float | str, month: int) -> float:
+    """A number (mm), or ``"kitt_peak_monthly_median"``: the median of the cleaned KITT record."""
+    if isinstance(value, int | float):
+        return float(value)
+    if value != DEFAULT_PWV_REF:
+        raise ValueError(f"pwv_ref_mm must be a number (mm) or {DEFAULT_PWV_REF!r}, got {value!r}")
+    by_month, _ = read_kitt_peak_pwv(ctx.data.raw("kpno_pwv"))
+    return round(float(np.median(by_month[month])), 3)
+
+
 def build_telluric_state(ctx: BuildContext) -> dict[str, Any]:
     """Builder: synthesize one site-month and store tau per species (float32) + the state."""
     p = dict(ctx.params)
     spec = AtmosphereSpec(
         site=p["site"],
         month=int(p["month"]),
-        pwv_ref_mm=float(p["pwv_ref_mm"]),
+        pwv_ref_mm=_pwv_ref_mm(ctx, p["pwv_ref_mm"], int(p["month"])),
         n_layers=int(p.get("n_layers", 30)),
     )
     grid = LogGrid.covering(float(p["min_nm"]), float(p["max_nm"]), NATIVE_STEP)
@@ -88,7 +103,7 @@ def telluric_product(site: str, month: int) -> Product:
             "month": month,
             "min_nm": DEFAULT_MIN_NM,
             "max_nm": DEFAULT_MAX_NM,
-            "pwv_ref_mm": DEFAULT_PWV_REF_MM,
+            "pwv_ref_mm": DEFAULT_PWV_REF,
             "n_layers": 30,
             "synthesis_version": SYNTHESIS_VERSION,
         },
