@@ -304,13 +304,14 @@ def _md(rows: Sequence[Sequence[str]], head: Sequence[str]) -> list[str]:
 
 def tables_markdown(tables: Mapping[str, Any], budgets: Mapping[str, Mapping[str, Mapping[str, Any]]],
                     *, configs: Mapping[str, SimulationConfig], snr_photon: float = 100.0,
-                    snr_weights: float = 400.0) -> str:
+                    snr_weights: float = 400.0, inputs_desc: Mapping[str, str] | None = None) -> str:
     """``tables.md``: per star the instrument and band tables, then the M-vs-G comparison.
 
     All values in m/s: "RMS / 95%" is the RMS over nights of the weighted nightly
     multi-order RV and the 95th-percentile range of the nightly values; the perfect
     forward model (the control) is the last column and is stated in words on top.
     """
+    inputs_desc = inputs_desc or {}
     out = ["# Telluric RV error budgets", "",
            f"Engine {__version__}. All values in m/s. \"RMS / 95%\": RMS over nights of the weighted "
            "nightly RV of the orders inside each range (weights 1/(sigma_photon^2 + RMS_tell^2), "
@@ -323,6 +324,8 @@ def tables_markdown(tables: Mapping[str, Any], budgets: Mapping[str, Mapping[str
                 f"{cfg.n_nights} nights, {cfg.n_orders} orders over {cfg.min_nm:g}-{cfg.max_nm:g} nm, "
                 f"R={cfg.resolving_power:g}, truth {cfg.site}, K-profile {cfg.mismatch_site}, "
                 f"BC amplitude {cfg.bc_amplitude_km_s:g} km/s, seed {cfg.seed}.", ""]
+        if star in inputs_desc:
+            out += [f"Inputs: {inputs_desc[star]}.", ""]
         for section, title in (("instruments", "Instrument arms"), ("bands", "Photometric bands")):
             out += [f"### {title}", ""]
             if secs[section]:
@@ -488,7 +491,10 @@ def report_html(
              f"RMS<sub>tell</sub><sup>2</sup>), &sigma;<sub>photon</sub> at SNR {options.snr_weights:g} "
              f"per pixel); 95% = 95th-percentile range of the nightly values; photon limit at SNR "
              f"{options.snr_photon:g} per pixel (SNR is per detector pixel, continuum).</p>",
-             f"<p><b>{html.escape(_control_sentence(control_summary(tables)))}</b></p>"]
+             f"<p><b>{html.escape(_control_sentence(control_summary(tables)))}</b></p>",
+             "<p>Inputs of these simulations: " + "; ".join(
+                 f"{html.escape(star)}: {html.escape(str(res.provenance.get('inputs', 'not recorded')))}"
+                 for star, res in results.items()) + ".</p>"]
     for star, secs in tables.items():
         parts.append(f"<h2>{html.escape(star)}</h2>")
         parts.append("<ul>" + "".join(f"<li>{html.escape(t)}</li>" for t in findings(tables, star)) + "</ul>")
@@ -546,12 +552,12 @@ def _inputs_html(results: Mapping[str, Any], data: DataDir, options: StudyOption
         prov = json.dumps(res.provenance, indent=1, sort_keys=True, default=str)
         parts.append(f"<details><summary>provenance</summary><pre>{html.escape(prov)}</pre></details>")
     src_rows = []
-    lims: list[str] = []
+    lims: dict[str, list[str]] = {}  # limitation text -> what it applies to
     for s in SOURCES.values():
         st = source_status(s, data)
         src_rows.append([s.id, s.requirement, s.filename, s.sha256, st["state"], s.citation])
         if s.limitations:
-            lims.append(f"source {s.id}: {s.limitations}")
+            lims.setdefault(s.limitations, []).append(f"source {s.id}")
     parts += ["<h3>Data sources (pinned archives)</h3>",
               _html_table(src_rows, ["id", "distribution", "file", "sha256", "state", "citation"])]
     prod_rows = []
@@ -559,15 +565,20 @@ def _inputs_html(results: Mapping[str, Any], data: DataDir, options: StudyOption
         st = product_status(p, data)
         prod_rows.append([p.id, st["state"], str(st.get("sha256") or ""), ", ".join(p.sources)])
         if p.limitations:
-            lims.append(f"product {p.id}: {p.limitations}")
+            lims.setdefault(p.limitations, []).append(f"product {p.id}")
     parts += ["<h3>Data products</h3>", _html_table(prod_rows, ["id", "state", "sha256", "sources"])]
     for star, res in results.items():
-        lims += [f"{star} simulation: {w}" for w in res.warnings]
+        for w in res.warnings:
+            lims.setdefault(w, []).append(f"{star} simulation")
     parts.append("<h3>Known limitations of the inputs</h3>")
     if lims:
-        parts.append("<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in dict.fromkeys(lims)) + "</ul>")
+        items = []
+        for text, where in lims.items():
+            who = ", ".join(dict.fromkeys(where))
+            items.append(f"<li><b>{html.escape(who)}</b>: {html.escape(text)}</li>")
+        parts.append("<ul>" + "".join(items) + "</ul>")
     else:
-        parts.append("<p>None recorded by the data products or the simulations.</p>")
+        parts.append("<p>None recorded by the data sources, the data products or the simulations.</p>")
     return "\n".join(parts)
 
 
@@ -635,8 +646,10 @@ def run_study(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tj = _write_text(out / "tables.json", json.dumps(tables, indent=2, allow_nan=False) + "\n")
+    desc = {star: str(res.provenance.get("inputs", "")) for star, res in results.items()}
     tm = _write_text(out / "tables.md", tables_markdown(tables, budgets, configs=configs,
-                                                          snr_weights=options.snr_weights))
+                                                          snr_photon=options.snr_photon,
+                                                          snr_weights=options.snr_weights, inputs_desc=desc))
     report("tables", 1.0, "tables.json, tables.md")
     notes: list[str] = []
     native = _NativeSpectra(data, configs, inputs, spectra, telluric, notes, report)
