@@ -48,7 +48,7 @@ def fts(atm_data: DataDir, shared_data: Callable[[str], Path]) -> dict[str, Any]
 def test_kitt_peak_fts_residuals(fts: dict[str, Any]) -> None:
     h, k = fts["bands"]["H"], fts["bands"]["K"]
     assert h["rms"] < 0.01  # measured 0.56 %
-    assert k["rms"] < 0.04  # measured 2.9 %: PSG CH4/N2O/CO2 and no CO
+    assert k["rms"] < 0.04  # measured 2.8 %: PSG CH4/N2O/CO2 and no CO
     # one water column for both bands (same exposure): the two fits agree
     assert h["water_scale"] == pytest.approx(k["water_scale"], rel=0.05)
     assert 1.0 <= h["dry_airmass"] < 3.0
