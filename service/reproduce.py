@@ -80,8 +80,10 @@ class MissingDataError(RuntimeError):
         groups = sorted({str(p["group"]) for p in missing})
         self.missing = list(missing)
         self.command = "telluric-rv data build " + " ".join(f"--only {g}" for g in groups)
-        ids = ", ".join(f"{p['id']} ({p['state']})" for p in missing)
-        super().__init__(f"data products not built: {ids}; run `{self.command}` first")
+        counts = ", ".join(f"{g}: {sum(p['group'] == g for p in missing)}" for g in groups)
+        first = missing[0]
+        super().__init__(f"{len(missing)} data product(s) not built ({counts}; e.g. {first['id']} is "
+                         f"{first['state']}); run `{self.command}` first")
 
 
 @dataclass(frozen=True)
@@ -161,9 +163,20 @@ def study_config(star: str, options: StudyOptions = StudyOptions()) -> Simulatio
     return dataclasses.replace(base, **changes) if changes else base
 
 
-def missing_products(data: DataDir) -> list[dict[str, Any]]:
-    """Status of every registered data product that is not built and current."""
-    return [st for p in all_products() if (st := product_status(p, data))["state"] != "built"]
+def missing_products(data: DataDir,
+                     configs: Sequence[SimulationConfig] | None = None) -> list[dict[str, Any]]:
+    """Status of the data products the configurations read that are not built and current.
+
+    A product is needed when it belongs to the ``sites`` group (PWV climatology) or its
+    id names a configuration's star, true site or mismatch site; without
+    configurations, every registered product counts.
+    """
+    tokens = None if configs is None else {t for c in configs for t in (c.star, c.site, c.mismatch_site)}
+
+    def needed(p: Any) -> bool:
+        return tokens is None or p.group == "sites" or any(t in p.id.split("/") for t in tokens)
+
+    return [st for p in all_products() if needed(p) and (st := product_status(p, data))["state"] != "built"]
 
 
 # ----------------------------------------------------------------------------- tables
@@ -622,11 +635,11 @@ def run_study(
         Data products are missing or stale (and no ``inputs`` were given).
     """
     t0 = time.perf_counter()
-    if inputs is None and (missing := missing_products(data)):
+    configs = {star: study_config(star, options) for star in options.stars}
+    if inputs is None and (missing := missing_products(data, list(configs.values()))):
         raise MissingDataError(missing)
     cache = cache if cache is not None else ResultCache(data.cache)
     report = progress or (lambda stage, fraction, message: None)
-    configs = {star: study_config(star, options) for star in options.stars}
     results: dict[str, Any] = {}
     cached: dict[str, bool] = {}
     for star, cfg in configs.items():

@@ -249,7 +249,7 @@ def test_real_study_expectations() -> None:
     directory (``telluric-rv reproduce`` puts it there), skips otherwise.
     """
     data = DataDir(default_data_root())
-    if R.missing_products(data):
+    if R.missing_products(data, [R.study_config("M2V")]):
         pytest.skip("real data products not built (telluric-rv data build)")
     cfg = R.study_config("M2V")
     res = ResultCache(data.cache).get(cfg.key(data_checksums(cfg, data)))
