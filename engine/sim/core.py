@@ -55,9 +55,10 @@ FloatArray = NDArray[np.float64]
 
 #: Bins of telluric depth for the forward-model residual statistics (figure 8).
 N_DEPTH_BINS = 50
-_BISECT_ITER = 52
-_GN_TOL_V_M_S = 1e-6  # Gauss-Newton stops when |dv| < 1 um/s ...
-_GN_TOL_ALPHA = 1e-7  # ... and every |d alpha| < 1e-7
+_ROOT_ITER = 60  # Illinois iterations at most (typically ~10 to 1e-13 samples)
+_GN_TOL_V_M_S = 1e-4  # Gauss-Newton stops when |dv| < 0.1 mm/s (error ~ next step ~ 1e-6 m/s) ...
+_GN_TOL_ALPHA = 1e-5  # ... and every |d alpha| < 1e-5
+_CHORD_AFTER = 2  # full Gauss-Newton steps before the Jacobian is frozen (chord method)
 _MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
 
 
@@ -166,20 +167,27 @@ class _Shifter:
         return (j + self.taps[0] >= self.j_lo) & (j + self.taps[-1] <= self.j_hi)
 
     def __call__(self, delta: FloatArray, derivative: bool = False) -> tuple[FloatArray, FloatArray | None]:
+        """``S(x - delta_n)`` (and its delta-derivative) for each night, shape (n, seg_n).
+
+        The nights' taps span a few consecutive rows of ``V``, so one GEMM of a
+        banded weight matrix with that row block does all nights at once.
+        """
         j = np.floor(delta).astype(np.int64)
         w, dw = shift_weights(delta - j, self.order)
         q0 = j + self.taps[0] - self.j_lo
         nt = self.taps.size
-        if q0.min() < 0 or q0.max() + nt > self.v.shape[0]:
+        lo, hi = int(q0.min()), int(q0.max()) + nt
+        if lo < 0 or hi > self.v.shape[0]:
             raise ValueError("stellar shift outside the precomputed range")
-        s = np.empty((delta.size, self.v.shape[1]))
-        ds = np.empty_like(s) if derivative else None
-        for k in range(delta.size):
-            blk = self.v[q0[k]: q0[k] + nt]
-            np.dot(w[k], blk, out=s[k])
-            if ds is not None:
-                np.dot(dw[k], blk, out=ds[k])
-        return s, ds
+        n = delta.size
+        rows = 2 * n if derivative else n
+        wm = np.zeros((rows, hi - lo))
+        cols = (q0 - lo)[:, None] + np.arange(nt)[None, :]
+        wm[np.arange(n)[:, None], cols] = w
+        if derivative:
+            wm[n + np.arange(n)[:, None], cols] = dw
+        out = wm @ self.v[lo:hi]
+        return (out[:n], out[n:]) if derivative else (out, None)
 
 
 def _optical_depth(tau: FloatArray, coeff: FloatArray, month: NDArray[np.int64]) -> FloatArray:
@@ -211,8 +219,8 @@ def ccf_shift(p: FloatArray, g: FloatArray, j_lo: int, center: FloatArray, windo
     -------
     delta : ndarray
         Shift maximising ``C(delta) = sum_m w_m P_(J+m) / sqrt(w^T G w)`` (samples):
-        best integer shift, then bisection of ``dC/ddelta = 0`` (52 halvings of a
-        2-sample bracket: 4e-16 samples).
+        the best of every other integer shift, then the root of ``dC/ddelta`` in the
+        4-sample bracket around it by the Illinois method (to ~1e-13 samples).
     edge : ndarray of bool
         True where the maximum lies on the window's edge (unreliable).
     """
@@ -233,25 +241,39 @@ def ccf_shift(p: FloatArray, g: FloatArray, j_lo: int, center: FloatArray, windo
         dden2 = 2.0 * np.einsum("nm,nm->n", dw, gw)
         return num / np.sqrt(den2), dnum * den2 - 0.5 * num * dden2
 
+    # coarse search on every other integer shift (the CCF peak is >= 10 samples wide)
     k_lo = np.ceil(center - window).astype(np.int64)
-    nk = int(np.max(np.floor(center + window).astype(np.int64) - k_lo)) + 1
-    grid = k_lo[:, None] + np.arange(nk)[None, :]
+    nk = int(np.max(np.floor(center + window).astype(np.int64) - k_lo)) // 2 + 1
+    grid = k_lo[:, None] + 2 * np.arange(nk)[None, :]
     vals = np.empty((nn, nk))
     for i in range(nk):
         vals[:, i], _ = value_and_slope(grid[:, i].astype(np.float64))
     best = np.argmax(vals, axis=1)
     edge = (best == 0) | (best == nk - 1)
     k = grid[rows, best].astype(np.float64)
-    a, b = k - 1.0, k + 1.0
-    _, sa = value_and_slope(a)
-    for _ in range(_BISECT_ITER):
-        mid = 0.5 * (a + b)
-        _, sm = value_and_slope(mid)
-        same = np.sign(sm) == np.sign(sa)
-        a = np.where(same, mid, a)
-        sa = np.where(same, sm, sa)
-        b = np.where(same, b, mid)
-    return 0.5 * (a + b), edge
+    # root of dC/ddelta in the bracket (k-2, k+2): Illinois (modified regula falsi)
+    a, b = k - 2.0, k + 2.0
+    _, fa = value_and_slope(a)
+    _, fb = value_and_slope(b)
+    ok = (fa > 0.0) & (fb < 0.0)
+    edge |= ~ok
+    side = np.zeros(nn)
+    x = 0.5 * (a + b)
+    for _ in range(_ROOT_ITER):
+        x = np.where(ok & (fa != fb), (a * fb - b * fa) / np.where(fa != fb, fb - fa, 1.0), 0.5 * (a + b))
+        x = np.clip(x, a, b)
+        _, fx = value_and_slope(x)
+        left = fx > 0.0  # root lies right of x: x becomes the new a
+        fb = np.where(left & (side == 1.0), 0.5 * fb, fb)
+        fa = np.where(~left & (side == -1.0), 0.5 * fa, fa)
+        a = np.where(left, x, a)
+        fa = np.where(left, fx, fa)
+        b = np.where(left, b, x)
+        fb = np.where(left, fb, fx)
+        side = np.where(left, 1.0, -1.0)
+        if np.all((b - a) < 1e-13 * np.maximum(1.0, np.abs(x)) + 1e-13) or np.all(fx == 0.0):
+            break
+    return x, edge
 
 
 def photon_sigma_snr1(flux: FloatArray, dflux_dx: FloatArray,
@@ -303,6 +325,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
     active = np.ones(nn, dtype=bool)
     resid = np.zeros_like(obs)
     bad = np.zeros(nn, dtype=bool)
+    jac_all = np.zeros((nn, 1 + nf, lsf.n_pix))
+    normal = np.zeros((nn, 1 + nf, 1 + nf))
     for it in range(max_iter + 1):
         idx = np.flatnonzero(active)
         if idx.size == 0:
@@ -311,24 +335,37 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
         tf = tau_fit if every else tau_fit[idx]
         stats.iterations = max(stats.iterations, it)
         last = it == max_iter
-        s, ds = shifter(theta[idx, 0], derivative=not last)
+        chord = it >= _CHORD_AFTER  # reuse the Jacobian: parameters have settled
+        s, ds = shifter(theta[idx, 0], derivative=not (last or chord))
         od = od_frozen.copy() if every else od_frozen[idx]
         if nf:
             od += np.matmul(theta[idx, None, 1:], tf)[:, 0, :]
         t = np.exp(np.negative(od, out=od), out=od)
         st = np.multiply(s, t, out=s)
-        r = obs[idx] - lsf(st)
-        resid[idx] = r
-        if last:
-            stats.unconverged += idx.size
-            break
-        assert ds is not None
-        jac = np.empty((idx.size, 1 + nf, lsf.n_pix))
-        jac[:, 0] = lsf(np.multiply(ds, t, out=ds))
-        if nf:
-            prod = np.multiply(st[:, None, :], tf).reshape(idx.size * nf, n_nat)
-            jac[:, 1:] = -lsf(prod).reshape(idx.size, nf, lsf.n_pix)
-        a = np.matmul(jac, jac.transpose(0, 2, 1))
+        if last or chord:
+            r = obs[idx] - lsf(st)
+            resid[idx] = r
+            if last:
+                stats.unconverged += idx.size
+                break
+            jac = jac_all[idx]
+            a = normal[idx]
+        else:
+            assert ds is not None
+            # model and Jacobian columns through K in one call: [S T, S' T, S T a_s tau_s ...]
+            blocks = np.empty((idx.size, 2 + nf, n_nat))
+            blocks[:, 0] = st
+            np.multiply(ds, t, out=blocks[:, 1])
+            if nf:
+                np.multiply(st[:, None, :], tf, out=blocks[:, 2:])
+            kx = lsf(blocks.reshape(-1, n_nat)).reshape(idx.size, 2 + nf, lsf.n_pix)
+            r = obs[idx] - kx[:, 0]
+            resid[idx] = r
+            jac = kx[:, 1:]
+            jac[:, 1:] *= -1.0
+            a = np.matmul(jac, jac.transpose(0, 2, 1))
+            jac_all[idx] = jac
+            normal[idx] = a
         b = np.matmul(jac, r[:, :, None])[..., 0]
         step = _solve_scaled(a, b)
         step[:, 0] = np.clip(step[:, 0], -1.0, 1.0)  # at most one sample per iteration
@@ -338,8 +375,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
             bad[idx[~ok]] = True
             active[idx[~ok]] = False
             theta[idx[~ok], 0] = delta0[idx[~ok]]
-        conv = (np.abs(step[:, 0]) < tol_delta) & np.all(np.abs(step[:, 1:]) < _GN_TOL_ALPHA, axis=1)
-        active[idx[conv]] = False
+        done = (np.abs(step[:, 0]) < tol_delta) & np.all(np.abs(step[:, 1:]) < _GN_TOL_ALPHA, axis=1)
+        active[idx[done]] = False
     stats.out_of_window += int(bad.sum())
     return np.where(bad, np.nan, theta[:, 0]), resid
 

@@ -156,10 +156,30 @@ def shift_taps(order: int) -> NDArray[np.int64]:
 
 
 @lru_cache(maxsize=4)
-def _basis(order: int) -> tuple[BSpline, BSpline]:
+def _weight_polynomials(order: int) -> tuple[FloatArray, FloatArray]:
+    """Power-series coefficients (in phi, highest first) of ``beta_k(m - phi)`` per tap.
+
+    On ``0 <= phi < 1`` each tap's weight is one polynomial piece of the cardinal
+    B-spline (:meth:`scipy.interpolate.BSpline.basis_element`); its coefficients are
+    recovered exactly (to rounding) from k+1 samples, so per-night weights cost a
+    Horner evaluation instead of a spline evaluation.
+    """
     half = (order + 1) / 2.0
     b = BSpline.basis_element(np.arange(order + 2, dtype=np.float64) - half, extrapolate=False)
-    return b, b.derivative()
+    nodes = 0.5 + 0.45 * np.cos(np.pi * (np.arange(order + 1) + 0.5) / (order + 1))  # inside (0, 1)
+    taps = shift_taps(order)
+    vals = np.nan_to_num(b(taps[None, :] - nodes[:, None]))  # (k+1 nodes, taps)
+    coef = np.stack([np.polyfit(nodes, vals[:, i], order) for i in range(taps.size)])
+    dcoef = np.stack([np.polyder(c) for c in coef])
+    return coef, dcoef
+
+
+def _horner(coef: FloatArray, x: FloatArray) -> FloatArray:
+    out = np.broadcast_to(coef[:, 0], (*x.shape, coef.shape[0])).copy()
+    for p in range(1, coef.shape[1]):
+        out *= x[..., None]
+        out += coef[:, p]
+    return out
 
 
 def shift_weights(phi: FloatArray, order: int) -> tuple[FloatArray, FloatArray]:
@@ -178,12 +198,9 @@ def shift_weights(phi: FloatArray, order: int) -> tuple[FloatArray, FloatArray]:
         ``S(i - J - phi) = sum_m w[..., m] c[i - J - m]`` and
         ``d/dphi S = sum_m dw[..., m] c[i - J - m]``.
     """
-    b, db = _basis(order)
-    u = shift_taps(order)[None, :] - np.asarray(phi, dtype=np.float64).reshape(-1, 1)
-    w = np.nan_to_num(b(u))
-    dw = -np.nan_to_num(db(u))
-    shape = (*np.shape(phi), u.shape[1])
-    return w.reshape(shape), dw.reshape(shape)
+    coef, dcoef = _weight_polynomials(order)
+    x = np.asarray(phi, dtype=np.float64)
+    return _horner(coef, x), _horner(dcoef, x)
 
 
 def _lsf_rows(geom: OrderGeometry, step: float, truncation_sigma: float
@@ -214,10 +231,10 @@ class BandedLSF:
     step : float
     truncation_sigma : float
     block : int
-        Pixels per block (32: blocks of ~125 columns stay in cache).
+        Pixels per block (16: blocks of ~80 columns; fastest of 8-64 at R = 120k).
     """
 
-    def __init__(self, geom: OrderGeometry, step: float, truncation_sigma: float, block: int = 32) -> None:
+    def __init__(self, geom: OrderGeometry, step: float, truncation_sigma: float, block: int = 16) -> None:
         lo, w = _lsf_rows(geom, step, truncation_sigma)
         width = w.shape[1]
         self.n_pix = geom.n_pix
