@@ -35,6 +35,7 @@ __all__ = [
     "analytic_inputs",
     "data_checksums",
     "input_margin_km_s",
+    "inputs_from_spectra",
     "load_inputs",
 ]
 
@@ -88,7 +89,8 @@ class SiteTemplates:
     grid : LogGrid
         Native grid of every optical-depth array.
     tau : tuple of 12 mappings
-        ``tau[m][species]``: zenith optical depth of month ``m+1`` at ``pwv_ref_mm[m]``.
+        ``tau[m][species]``: zenith optical depth of month ``m+1`` at ``pwv_ref_mm[m]``
+        (float64 or float32 arrays; float32 from the products saves memory).
     pwv_ref_mm : tuple of 12 floats
         Reference PWV of each monthly water optical depth, mm.
     latitude_deg, longitude_deg, altitude_m : float
@@ -331,6 +333,63 @@ def analytic_inputs(
     )
 
 
+def inputs_from_spectra(
+    config: Any,
+    star_wavelength_nm: FloatArray,
+    star_flux: FloatArray,
+    telluric_wavelength_nm: FloatArray,
+    tau_true: Mapping[str, FloatArray],
+    tau_mismatch: Mapping[str, FloatArray],
+    pwv_samples_mm: Sequence[FloatArray],
+    *,
+    pwv_ref_mm: float = 4.0,
+    description: str = "user spectra",
+    checksums: Mapping[str, str] | None = None,
+) -> SimulationInputs:
+    """Inputs from sampled spectra (vacuum nm), interpolated onto the native grid.
+
+    Cubic-spline interpolation (:func:`scipy.interpolate.make_interp_spline`) of the
+    stellar flux and of each species' zenith optical depth (one state used for all
+    twelve months) onto the anchored native grid covering the configuration's range
+    plus margins.  For spectra from files or other codes (tests use real
+    reference spectra this way).
+
+    Raises
+    ------
+    InputsError
+        The spectra do not cover the range plus margins.
+    """
+    from scipy.interpolate import make_interp_spline
+
+    margin = input_margin_km_s(config.bc_amplitude_km_s, config.ccf_window_km_s, config.injected_rv_m_s) + 2.0
+    f = math.exp(margin / C_KM_S)
+    grid = LogGrid.covering(config.min_nm / f, config.max_nm * f, NATIVE_STEP)
+    lam = grid.wavelength_nm()
+    for name, w in (("star", star_wavelength_nm), ("telluric", telluric_wavelength_nm)):
+        if not (np.min(w) <= lam[0] and np.max(w) >= lam[-1]):
+            raise InputsError(f"{name} spectrum covers {np.min(w):.3f}-{np.max(w):.3f} nm; the simulation "
+                              f"needs {lam[0]:.3f}-{lam[-1]:.3f} nm (range plus margins)")
+
+    def resample(w: FloatArray, y: FloatArray) -> FloatArray:
+        w = np.asarray(w, dtype=np.float64)
+        sel = (w >= lam[0] * 0.9999) & (w <= lam[-1] * 1.0001)
+        return _readonly(make_interp_spline(np.log(w[sel]), np.asarray(y, dtype=np.float64)[sel], k=3)(
+            np.log(lam)))
+
+    star = resample(star_wavelength_nm, star_flux)
+    lat, lon, alt = site_position(config.site)
+    mlat, mlon, malt = site_position(config.mismatch_site)
+    t_true = {sp: resample(telluric_wavelength_nm, np.maximum(t, 0.0)) for sp, t in tau_true.items()}
+    t_mism = {sp: resample(telluric_wavelength_nm, np.maximum(t, 0.0)) for sp, t in tau_mismatch.items()}
+    true = SiteTemplates(config.site, grid, tuple(t_true for _ in range(12)), (pwv_ref_mm,) * 12,
+                         lat, lon, alt)
+    mism = SiteTemplates(config.mismatch_site, grid, tuple(t_mism for _ in range(12)), (pwv_ref_mm,) * 12,
+                         mlat, mlon, malt)
+    return SimulationInputs(star_grid=grid, star_flux=star, true=true, mismatch=mism,
+                            pwv_samples_mm=tuple(_readonly(x) for x in pwv_samples_mm),
+                            checksums=dict(checksums or {"spectra": description}), description=description)
+
+
 # --------------------------------------------------------------------------- products
 
 
@@ -363,20 +422,38 @@ def data_checksums(config: Any, data: Any) -> dict[str, str]:
 
 
 def _site_templates(data: Any, site: str, lo: float, hi: float, species: Sequence[str]) -> SiteTemplates:
+    """Twelve monthly states of one site, sliced to a common grid, held as float32.
+
+    Months are read one at a time and converted to float32 (the products'
+    precision) before the next is read: 12 months x 6 species over 350-2500 nm are
+    1.1 GB instead of 2.3 GB.  Each order's slice is cast back to float64, and the
+    observation and every template read the same values.
+    """
     from engine.atmosphere import load_telluric_state
 
-    states = [load_telluric_state(data, site, m, min_nm=lo, max_nm=hi) for m in range(1, 13)]
-    # common grid: intersection of the monthly grids
-    start = max(s.grid.start for s in states)
-    stop = min(s.grid.stop for s in states)
-    grid = LogGrid(start=start, n=stop - start, step=states[0].grid.step)
+    grids: list[LogGrid] = []
+    raw: list[dict[str, NDArray[np.float32]]] = []
+    refs: list[float] = []
+    for m in range(1, 13):
+        st = load_telluric_state(data, site, m, min_nm=lo, max_nm=hi)
+        grids.append(st.grid)
+        refs.append(float(st.pwv_ref_mm))
+        raw.append({sp: np.asarray(st.tau[sp]).astype(np.float32) for sp in species if sp in st.tau})
+        del st
+    start = max(g.start for g in grids)
+    stop = min(g.stop for g in grids)
+    grid = LogGrid(start=start, n=stop - start, step=grids[0].step)
     taus = []
-    for s in states:
-        sl = s.grid.slice_of(grid)
-        taus.append({sp: _readonly(np.asarray(s.tau[sp])[sl]) for sp in species if sp in s.tau})
+    for g, month_tau in zip(grids, raw, strict=True):
+        sl = g.slice_of(grid)
+        out = {}
+        for sp, arr in month_tau.items():
+            v = arr[sl]
+            v.setflags(write=False)
+            out[sp] = v
+        taus.append(out)
     lat, lon, alt = site_position(site)
-    return SiteTemplates(site=site, grid=grid, tau=tuple(taus),
-                         pwv_ref_mm=tuple(float(s.pwv_ref_mm) for s in states),
+    return SiteTemplates(site=site, grid=grid, tau=tuple(taus), pwv_ref_mm=tuple(refs),
                          latitude_deg=lat, longitude_deg=lon, altitude_m=alt)
 
 

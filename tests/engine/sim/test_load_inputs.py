@@ -1,0 +1,72 @@
+"""load_inputs against the architecture contracts (stand-ins for the other engines)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import engine.atmosphere
+import engine.stars
+from engine.data import DataDir
+from engine.grid import LogGrid
+from engine.sim import SimulationConfig, load_inputs, run_simulation
+from engine.sim.inputs import gaussian_line_optical_depth
+
+
+@dataclass(frozen=True)
+class _State:
+    site: str
+    month: int
+    grid: LogGrid
+    tau: dict[str, np.ndarray]
+    pwv_ref_mm: float
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Star:
+    grid: LogGrid
+    flux: np.ndarray
+    preset: Any = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+class _Climate:
+    def samples(self, month: int) -> np.ndarray:
+        return np.array([1.0, 2.0, 3.0]) * (1 + month / 12)
+
+
+def test_load_inputs_follows_the_contracts(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    calls: list[tuple[str, int, float, float]] = []
+
+    def load_telluric_state(data: DataDir, site: str, month: int, *, min_nm: float, max_nm: float) -> _State:
+        calls.append((site, month, min_nm, max_nm))
+        g = LogGrid.covering(min_nm - 0.01 * month, max_nm + 0.01)  # months on slightly different grids
+        tau = {"h2o": gaussian_line_optical_depth(g, [1004.0], [0.4], 1.5),
+               "o2": gaussian_line_optical_depth(g, [1006.0], [0.2 if site == "kitt_peak" else 0.15], 1.5)}
+        return _State(site, month, g, tau, 3.0 + month / 10)
+
+    def load_star(data: DataDir, preset: Any, *, min_nm: float, max_nm: float) -> _Star:
+        g = LogGrid.covering(min_nm, max_nm)
+        return _Star(g, np.exp(-gaussian_line_optical_depth(g, [1003.0, 1005.0, 1007.0], [0.5, 0.4, 0.6], 4.0)))
+
+    monkeypatch.setattr(engine.atmosphere, "load_telluric_state", load_telluric_state)
+    monkeypatch.setattr(engine.atmosphere, "load_pwv_climatology", lambda data, site: _Climate())
+    monkeypatch.setattr(engine.stars, "load_star", load_star, raising=False)
+    cfg = SimulationConfig(min_nm=1002.0, max_nm=1008.0, n_orders=1, n_nights=20,
+                           species=("h2o", "o2"))
+    inputs = load_inputs(cfg, DataDir(tmp_path))
+    assert {c[0] for c in calls} == {"kitt_peak", "maunakea"} and len(calls) == 24
+    assert all(c[2] < cfg.min_nm and c[3] > cfg.max_nm for c in calls)  # margins requested
+    assert inputs.true.pwv_ref_mm[4] == pytest.approx(3.5)
+    assert inputs.true.tau[0]["h2o"].dtype == np.float32  # held compactly
+    assert inputs.true.tau[0]["h2o"].size == inputs.true.grid.n
+    np.testing.assert_allclose(inputs.pwv_samples_mm[11], [2.0, 4.0, 6.0])
+    assert inputs.checksums == {}  # no built products in this data directory
+    res = run_simulation(cfg, inputs)
+    assert np.max(np.abs(res.rv_m_s["forward_model"])) < 1e-3
+    assert res.rms_m_s("ccf_no_correction")[0] > 10 * res.rms_m_s("ccf_division")[0]
