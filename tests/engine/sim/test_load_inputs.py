@@ -52,7 +52,8 @@ def test_load_inputs_follows_the_contracts(monkeypatch: pytest.MonkeyPatch, tmp_
 
     def load_star(data: DataDir, preset: Any, *, min_nm: float, max_nm: float) -> _Star:
         g = LogGrid.covering(min_nm, max_nm)
-        return _Star(g, np.exp(-gaussian_line_optical_depth(g, [1003.0, 1005.0, 1007.0], [0.5, 0.4, 0.6], 4.0)))
+        tau = gaussian_line_optical_depth(g, [1003.0, 1005.0, 1007.0], [0.5, 0.4, 0.6], 4.0)
+        return _Star(g, np.exp(-tau))
 
     monkeypatch.setattr(engine.atmosphere, "load_telluric_state", load_telluric_state)
     monkeypatch.setattr(engine.atmosphere, "load_pwv_climatology", lambda data, site: _Climate())
