@@ -135,7 +135,9 @@ def load_telluric_state(
     sl = full.slice_of(grid)
     tau = {}
     for s in SPECIES:
-        a = arrays[f"tau_{s}"][sl].astype(np.float64)  # slice first: only the requested range in float64
+        # slice first (only the requested range in float64); clip the FFT round-off of the
+        # synthesis (|tau| < 1e-9 of a chunk's largest optical depth) at zero
+        a = np.maximum(arrays[f"tau_{s}"][sl].astype(np.float64), 0.0)
         a.setflags(write=False)
         tau[s] = a
     return TelluricState(site, int(month), grid, MappingProxyType(tau), float(meta["pwv_ref_mm"]), meta)
