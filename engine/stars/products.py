@@ -3,7 +3,7 @@
 Each is the SME synthesis of the preset (:mod:`engine.stars.synthesis`), continuum
 normalised (blackbody + power law, METHOD.md), resampled onto the native
 :class:`~engine.grid.LogGrid` (step 1e-6), rotationally broadened (Gray 2005), over
-350-2500 nm by default.  Arrays: ``flux`` (that spectrum), ``flux_true_continuum``
+348-2510 nm by default (350-2500 nm plus Doppler margins).  Arrays: ``flux`` (that spectrum), ``flux_true_continuum``
 (the same synthesis divided by SME's exact continuum instead, for diagnostics) and
 ``grid`` = (start, n) with ``step``.  Segments are cached under
 ``products/stars/segments/`` so an interrupted build resumes; parameters ``min_nm``
@@ -51,6 +51,10 @@ HOT_STAR_LINE_FILES: tuple[str, ...] = tuple(
     f for f in LIST_FILES if f not in ("moogtio.gz", "moogh2o.gz", "moogsio.gz", "mooghcl.gz", "mooghf.gz")
 )
 PRESET_SYNTHESIS: dict[str, dict[str, Any]] = {"G2V": {"line_files": list(HOT_STAR_LINE_FILES)}}
+#: default product range: the study's 350-2500 nm plus margins for the Doppler shifts and
+#: CCF windows consumers apply (engine.sim reads up to ~150 km/s beyond the range)
+DEFAULT_MIN_NM = 348.0
+DEFAULT_MAX_NM = 2510.0
 _EDGE_PAD = 2e-4  # ln(lambda) synthesised beyond each end (60 km/s) for kernel and fit edges
 
 
@@ -135,7 +139,7 @@ def star_product(star_id: str, **params: Any) -> Product:
     return Product(
         id=f"stars/{star_id}", group="stars", relpath=f"stars/{star_id}.npz", sources=_SOURCES,
         builder=build_star,
-        params={"star": star_id, "min_nm": 350.0, "max_nm": 2500.0, "workers": 2,
+        params={"star": star_id, "min_nm": DEFAULT_MIN_NM, "max_nm": DEFAULT_MAX_NM, "workers": 2,
                 "normalisation": "blackbody_powerlaw", "synthesis": PRESET_SYNTHESIS.get(star_id, {}),
                 **params},
         description=(f"{preset.description}: SME/MARCS/linemake synthesis, Teff {preset.teff_k:g} K, "

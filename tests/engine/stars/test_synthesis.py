@@ -20,7 +20,8 @@ def test_products_declared() -> None:
     prods = {p.id: p for p in products()}
     assert set(prods) == {"stars/M2V", "stars/G2V"}
     assert prods["stars/M2V"].relpath == "stars/M2V.npz"
-    assert prods["stars/G2V"].params["min_nm"] == 350.0 and prods["stars/G2V"].params["max_nm"] == 2500.0
+    p = prods["stars/G2V"].params
+    assert p["min_nm"] <= 350.0 and p["max_nm"] >= 2500.0
     assert prods["stars/M2V"].params["workers"] == 2
 
 
