@@ -1,6 +1,6 @@
 """Benchmark: build time of the two star presets (SME synthesis), then from cache.
 
-Usage: ``python bench/bench_stars.py [--workers 2] [--data DIR] [--min-nm 350 --max-nm 2500]``
+Usage: ``python bench/bench_stars.py [--workers 2] [--data DIR] [--min-nm A --max-nm B]``
 
 Builds ``stars/M2V`` and ``stars/G2V`` through :func:`engine.data.build_products`
 (the code path of ``telluric-rv data build --only stars``), printing wall time per
@@ -23,14 +23,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--data", default=None, help="data directory (default: TELLURIC_RV_DATA)")
-    ap.add_argument("--min-nm", type=float, default=350.0)
-    ap.add_argument("--max-nm", type=float, default=2500.0)
+    ap.add_argument("--min-nm", type=float, default=None, help="default: the product's (348)")
+    ap.add_argument("--max-nm", type=float, default=None, help="default: the product's (2510)")
     ap.add_argument("--stars", nargs="+", default=["M2V", "G2V"])
     args = ap.parse_args()
     data = DataDir(args.data) if args.data else get_data_dir()
     total = 0.0
     for sid in args.stars:
-        prod = star_product(sid, min_nm=args.min_nm, max_nm=args.max_nm, workers=args.workers)
+        over = {k: v for k, v in (("min_nm", args.min_nm), ("max_nm", args.max_nm)) if v is not None}
+        prod = star_product(sid, workers=args.workers, **over)
         t0 = time.perf_counter()
         last = [0.0]
 
