@@ -169,8 +169,9 @@ class _Shifter:
     def __call__(self, delta: FloatArray, derivative: bool = False) -> tuple[FloatArray, FloatArray | None]:
         """``S(x - delta_n)`` (and its delta-derivative) for each night, shape (n, seg_n).
 
-        The nights' taps span a few consecutive rows of ``V``, so one GEMM of a
-        banded weight matrix with that row block does all nights at once.
+        When the nights' taps span a few consecutive rows of ``V``, one GEMM of a
+        banded weight matrix with that row block does all nights at once; otherwise
+        one GEMV per night.
         """
         j = np.floor(delta).astype(np.int64)
         w, dw = shift_weights(delta - j, self.order)
@@ -180,6 +181,15 @@ class _Shifter:
         if lo < 0 or hi > self.v.shape[0]:
             raise ValueError("stellar shift outside the precomputed range")
         n = delta.size
+        if hi - lo > 2 * nt:  # nights far apart: one small GEMV per night wastes nothing
+            s = np.empty((n, self.v.shape[1]))
+            ds = np.empty_like(s) if derivative else None
+            for k in range(n):
+                blk = self.v[q0[k]: q0[k] + nt]
+                np.dot(w[k], blk, out=s[k])
+                if ds is not None:
+                    np.dot(dw[k], blk, out=ds[k])
+            return s, ds
         rows = 2 * n if derivative else n
         wm = np.zeros((rows, hi - lo))
         cols = (q0 - lo)[:, None] + np.arange(nt)[None, :]
@@ -337,9 +347,14 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
         last = it == max_iter
         chord = it >= _CHORD_AFTER  # reuse the Jacobian: parameters have settled
         s, ds = shifter(theta[idx, 0], derivative=not (last or chord))
-        od = od_frozen.copy() if every else od_frozen[idx]
+        base = od_frozen if every else od_frozen[idx]
         if nf:
-            od += np.matmul(theta[idx, None, 1:], tf)[:, 0, :]
+            od = theta[idx, 1, None] * tf[:, 0]
+            od += base
+            for q in range(1, nf):
+                od += theta[idx, 1 + q, None] * tf[:, q]
+        else:
+            od = base.copy()
         t = np.exp(np.negative(od, out=od), out=od)
         st = np.multiply(s, t, out=s)
         if last or chord:
