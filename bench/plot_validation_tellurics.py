@@ -51,12 +51,43 @@ def _save(fig, path: Path) -> None:
     print(f"wrote {path} ({path.stat().st_size / 1e3:.0f} kB)")
 
 
+def overview(real: DataDir, out: Path) -> None:
+    """Kitt Peak July from the built product: total (R=120k) over 350-2500 nm and species in a zoom."""
+    from engine.atmosphere import SPECIES, load_telluric_state, transmission
+    from engine.atmosphere.lsf import convolve_resolving_power
+    from engine.data import ProductError
+
+    try:
+        st = load_telluric_state(real, "kitt_peak", 7, min_nm=350.0, max_nm=2500.0)
+    except ProductError as exc:
+        print(f"skipping the overview figure: {exc}")
+        return
+    tr = transmission(st, airmass=1.0, pwv_mm=st.pwv_ref_mm)
+    wl = st.grid.wavelength_nm()
+    fig, ax = plt.subplots(2, 1, figsize=(9, 5))
+    conv = convolve_resolving_power(tr["total"], 120_000.0, st.grid.step)
+    ax[0].plot(wl[::20], conv[::20], lw=0.3, color="k")
+    ax[0].set_xscale("log")
+    ax[0].set_xlabel("vacuum wavelength (nm)")
+    ax[0].set_ylabel("transmission")
+    ax[0].set_title(f"Kitt Peak, July, zenith, PWV {st.pwv_ref_mm:.1f} mm, R = 120,000", fontsize=9)
+    m = (wl > 2300.0) & (wl < 2306.0)
+    for s in SPECIES:
+        if np.min(tr[s][m]) < 0.999:
+            ax[1].plot(wl[m], tr[s][m], lw=0.6, label=s)
+    ax[1].set_xlabel("vacuum wavelength (nm)")
+    ax[1].set_ylabel("native resolution")
+    ax[1].legend(fontsize=7, ncol=6)
+    _save(fig, out / "tellurics_overview.png")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("docs/figures"))
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     real = DataDir(default_data_root())
+    overview(real, args.out)
     with tempfile.TemporaryDirectory() as tmp:
         data = DataDir(Path(tmp))
         (data.root / "raw").mkdir(parents=True)
