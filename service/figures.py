@@ -178,13 +178,14 @@ _WL_TICKS = (350, 400, 500, 600, 700, 800, 1000, 1200, 1500, 2000, 2500)
 
 
 def _wavelength_axis(ax: Any) -> None:
-    """Log wavelength axis with plain-number ticks (nm)."""
-    ax.set_xscale("log")
+    """Log wavelength axis with plain-number ticks (nm) over wide ranges; linear over narrow ones."""
     lo, hi = ax.get_xlim()
     ticks = [t for t in _WL_TICKS if lo <= t <= hi]
-    if len(ticks) >= 2:
-        ax.set_xticks(ticks, [str(t) for t in ticks])
-        ax.minorticks_off()
+    if lo <= 0 or len(ticks) < 3:
+        return  # a narrow range (quick looks): the linear axis reads better
+    ax.set_xscale("log")
+    ax.set_xticks(ticks, [str(t) for t in ticks])
+    ax.minorticks_off()
 
 
 def _range_title(rng: WavelengthRange) -> str:
