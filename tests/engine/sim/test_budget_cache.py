@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from engine.sim import (
     BudgetError,
@@ -113,3 +115,29 @@ def test_cache_round_trip_and_simulate(tmp_path: Path) -> None:
     assert cache.get("ab" * 12) is None
     with pytest.raises(ValueError, match="key"):
         cache.path("../etc")
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    scale=st.floats(0.01, 100.0),
+    seed=st.integers(0, 2**31 - 1),
+    n_orders=st.integers(1, 8),
+)
+def test_budget_properties(scale: float, seed: int, n_orders: int) -> None:
+    """RV errors scaled by k scale the RMS and the 95% range by k; order order is irrelevant;
+    the combined RMS never exceeds the largest single-order RMS (weighted mean).  The photon
+    term of the weights is made negligible (SNR 1e12) so the weights scale exactly."""
+    rng = np.random.default_rng(seed)
+    rv = rng.normal(0.0, rng.uniform(0.1, 5.0, n_orders), (50, n_orders))
+    sigma1 = rng.uniform(10.0, 1000.0, n_orders)
+    centers = 1000.0 + np.arange(n_orders)
+    rng_all = [WavelengthRange("all", 990.0, 1010.0, "custom")]
+    (b,) = budget(_result(rv, sigma1, centers), rng_all, snr_weights=1e12)
+    (bk,) = budget(_result(scale * rv, sigma1, centers), rng_all, snr_weights=1e12)
+    m = "ccf_no_correction"
+    assert bk.methods[m].rms_m_s == pytest.approx(scale * b.methods[m].rms_m_s, rel=1e-9)
+    assert bk.methods[m].p95_range_m_s == pytest.approx(scale * b.methods[m].p95_range_m_s, rel=1e-9)
+    perm = rng.permutation(n_orders)
+    (bp,) = budget(_result(rv[:, perm], sigma1[perm], centers), rng_all, snr_weights=1e12)
+    assert bp.methods[m].rms_m_s == pytest.approx(b.methods[m].rms_m_s, rel=1e-9)
+    assert b.methods[m].rms_m_s <= np.std(rv, axis=0).max() * (1 + 1e-9)
