@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -78,8 +79,11 @@ class OrderTask:
     coef : ndarray
         B-spline coefficients of the stellar spectrum around the order.
     species : tuple of str
-    tau_true, tau_mismatch : ndarray, shape (12, n_species, seg_n)
-        Monthly zenith optical depths on the order's native segment.
+    tau_true, tau_mismatch : ndarray, shape (n_states, n_species, seg_n)
+        Distinct monthly zenith optical-depth states on the order's native segment
+        (float64, or float32 from products; cast to float64 in the arithmetic).
+    state_true, state_mismatch : ndarray of int, shape (n_nights,)
+        1-based state of each night (``tau[state - 1]``).
     scale_true, scale_mismatch : ndarray, shape (n_nights, n_species)
         ``a_ns``: airmass, times PWV / PWV_ref for water.
     month : ndarray of int, shape (n_nights,)
@@ -106,8 +110,10 @@ class OrderTask:
     coef_start: int
     coef: FloatArray
     species: tuple[str, ...]
-    tau_true: FloatArray
-    tau_mismatch: FloatArray
+    tau_true: NDArray[np.floating[Any]]
+    tau_mismatch: NDArray[np.floating[Any]]
+    state_true: NDArray[np.int64]
+    state_mismatch: NDArray[np.int64]
     scale_true: FloatArray
     scale_mismatch: FloatArray
     month: NDArray[np.int64]
@@ -201,11 +207,11 @@ class _Shifter:
 
 
 def _optical_depth(tau: FloatArray, coeff: FloatArray, month: NDArray[np.int64]) -> FloatArray:
-    """``sum_s coeff_ns tau_(month_n, s)``, shape (nights, seg_n)."""
+    """``sum_s coeff_ns tau_(state_n, s)``, shape (nights, seg_n); ``month`` holds 1-based states."""
     out = np.empty((coeff.shape[0], tau.shape[2]))
     for m in np.unique(month):
         sel = month == m
-        out[sel] = coeff[sel] @ tau[m - 1]
+        out[sel] = coeff[sel] @ tau[m - 1].astype(np.float64, copy=False)
     return out
 
 
@@ -417,7 +423,7 @@ def _species_depth(lsf: BandedLSF, tau: FloatArray, coeff: FloatArray,
     depth = np.zeros(tau.shape[1])
     for m in np.unique(month):
         amax = coeff[month == m].max(axis=0)
-        conv = lsf(np.exp(-amax[:, None] * tau[m - 1]))
+        conv = lsf(np.exp(-amax[:, None] * tau[m - 1].astype(np.float64, copy=False)))
         depth = np.maximum(depth, 1.0 - conv.min(axis=1))
     return depth
 
@@ -467,10 +473,10 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
     need_mism = "ccf_division_mismatch" in methods or "forward_model_mismatch" in methods
     fm = [m for m in ("forward_model", "forward_model_mismatch") if m in methods]
     fit: dict[str, NDArray[np.bool_]] = {}
-    depth_true = _species_depth(lsf, task.tau_true, task.scale_true, task.month)
+    depth_true = _species_depth(lsf, task.tau_true, task.scale_true, task.state_true)
     for name in fm:
         depth = depth_true if name == "forward_model" else _species_depth(
-            lsf, task.tau_mismatch, task.scale_mismatch, task.month)
+            lsf, task.tau_mismatch, task.scale_mismatch, task.state_mismatch)
         fit[name] = depth > _MIN_FIT_DEPTH if task.fit_microtellurics else depth >= task.microtelluric_depth
 
     edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
@@ -486,10 +492,10 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
 
     for c0 in range(0, nn, chunk):
         sl = slice(c0, min(c0 + chunk, nn))
-        month = task.month[sl]
+        st_true, st_mism = task.state_true[sl], task.state_mismatch[sl]
         center = task.delta_center[sl]
         s, _ = shifter(task.delta_obs[sl])
-        t_true = np.exp(-_optical_depth(task.tau_true, task.scale_true[sl], month))
+        t_true = np.exp(-_optical_depth(task.tau_true, task.scale_true[sl], st_true))
         obs = lsf(s * t_true)
         del s
         if rng is not None:
@@ -507,7 +513,7 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
         if need_true_div:
             spectra["ccf_division"] = obs / tconv
         if need_mism:
-            t_m = np.exp(-_optical_depth(task.tau_mismatch, task.scale_mismatch[sl], month))
+            t_m = np.exp(-_optical_depth(task.tau_mismatch, task.scale_mismatch[sl], st_mism))
             spectra["ccf_division_mismatch"] = obs / lsf(t_m)
             del t_m
         for name, o in spectra.items():
@@ -519,7 +525,8 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
             start = deltas["ccf_division_mismatch" if mism else "ccf_division"][sl]
             d_fm, resid = _forward_model(
                 lsf, shifter, obs, task.tau_mismatch if mism else task.tau_true,
-                task.scale_mismatch[sl] if mism else task.scale_true[sl], month, fit[name],
+                task.scale_mismatch[sl] if mism else task.scale_true[sl], st_mism if mism else st_true,
+                fit[name],
                 np.where(np.isfinite(start), start, center), task.fm_max_iter, tol_delta, stats[name])
             deltas[name][sl] = d_fm
             resid_sumsq[name] += np.bincount(bins, weights=(resid * resid).ravel(), minlength=N_DEPTH_BINS)

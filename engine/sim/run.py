@@ -39,18 +39,30 @@ def _scales(nights: Nights, site: SiteTemplates, species: tuple[str, ...]) -> Fl
     return a
 
 
-def _tau_block(site: SiteTemplates, species: tuple[str, ...], start: int, n: int) -> FloatArray:
-    """(12, n_species, n) optical depths of a native segment (zeros for absent species)."""
+def _tau_block(site: SiteTemplates, species: tuple[str, ...], start: int, n: int
+               ) -> tuple[NDArray[Any], NDArray[np.int64]]:
+    """Distinct monthly optical-depth states of a native segment and each month's state.
+
+    Returns ``tau`` of shape (n_states, n_species, n) (zeros for absent species; the
+    inputs' dtype, float32 from products) and ``state[month - 1]``.  Months sharing one
+    state (analytic inputs) are sent once, so a task pickles 12x less.
+    """
     sl = slice(start - site.grid.start, start - site.grid.start + n)
     if sl.start < 0 or sl.stop > site.grid.n:
         raise ValueError(f"telluric grid of {site.site} does not cover native samples {start}..{start + n}")
-    out = np.zeros((12, len(species), n))
+    ids: dict[int, int] = {}
+    state = np.empty(12, dtype=np.int64)
     for m in range(12):
-        for k, sp in enumerate(species):
+        state[m] = ids.setdefault(id(site.tau[m]), len(ids))
+    firsts = [next(m for m in range(12) if state[m] == k) for k in range(len(ids))]
+    dtype = np.result_type(*[a.dtype for a in site.tau[0].values()]) if site.tau[0] else np.float64
+    out = np.zeros((len(ids), len(species), n), dtype=dtype)
+    for k, m in enumerate(firsts):
+        for j, sp in enumerate(species):
             arr = site.tau[m].get(sp)
             if arr is not None:
-                out[m, k] = arr[sl]
-    return out
+                out[k, j] = arr[sl]
+    return out, state
 
 
 def build_tasks(config: SimulationConfig, inputs: SimulationInputs, nights: Nights) -> Iterator[OrderTask]:
@@ -83,12 +95,14 @@ def build_tasks(config: SimulationConfig, inputs: SimulationInputs, nights: Nigh
         if s0 < 0 or s1 > inputs.star_grid.n:
             raise ValueError(f"order {i}: the stellar grid does not reach the shifted order; "
                              "widen the inputs")
+        tau_t, state_t = _tau_block(inputs.true, species, geom.seg_start, geom.seg_n)
+        tau_m, state_m = _tau_block(inputs.mismatch, species, geom.seg_start, geom.seg_n)
         yield OrderTask(
             geom=geom, step=h, spline_order=config.shift_spline_order,
             truncation_sigma=config.lsf_truncation_sigma, coef_start=c0,
             coef=np.ascontiguousarray(coef_full[s0:s1]), species=species,
-            tau_true=_tau_block(inputs.true, species, geom.seg_start, geom.seg_n),
-            tau_mismatch=_tau_block(inputs.mismatch, species, geom.seg_start, geom.seg_n),
+            tau_true=tau_t, tau_mismatch=tau_m, state_true=state_t[nights.month - 1] + 1,
+            state_mismatch=state_m[nights.month - 1] + 1,
             scale_true=scale_t, scale_mismatch=scale_m, month=np.asarray(nights.month),
             delta_obs=delta_obs, delta_bc=delta_bc, delta_center=delta_center,
             rapidity_injected=rap_inj, window_samples=window, methods=tuple(config.methods),
