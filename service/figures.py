@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
 from numpy.typing import NDArray
 
 from engine.sim.presets import BANDS, WavelengthRange, resolve_range
@@ -389,14 +390,15 @@ def orders_rms_figure(
     wl = np.asarray(result.order_center_nm)
     for m in meths:
         rms = np.asarray(result.rms_m_s(m))
-        ax.plot(wl, _floor(rms), ".", ms=3, color=_color(m), alpha=0.45)
         avg = moving_average(rms, window)
         if avg.size:
+            ax.plot(wl, _floor(rms), ".", ms=3, color=_color(m), alpha=0.45)
             h = window // 2
             ax.plot(wl[h: h + avg.size], _floor(avg), "-", lw=1.6, color=_color(m),
                     label=f"{_label(m)} ({window}-order mean)")
-        else:
-            ax.plot([], [], ".", color=_color(m), label=_label(m))
+        else:  # fewer orders than the window (quick looks): the orders themselves
+            ax.plot(wl, _floor(rms), "o-", ms=4, lw=0.8, color=_color(m), alpha=0.8,
+                    label=f"{_label(m)} (fewer than {window} orders: no running mean)")
     ax.plot(wl, np.asarray(result.photon_sigma_snr1_m_s) / snr_photon, ":", color="k", lw=1,
             label=f"photon limit per order, SNR={snr_photon:g}/pixel")
     ax.set_yscale("log")
@@ -449,6 +451,7 @@ def information_content_figure(
         ax.set_xlim(*lim)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(f"photon-limited RV precision at SNR={snr_photon:g}/pixel (m/s)\n"
                       "(smaller = more stellar RV information)")
         ax.set_ylabel("per-order telluric RV error, RMS (m/s)")

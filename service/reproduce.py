@@ -392,8 +392,9 @@ FIGURE_CAPTIONS: dict[str, tuple[int, str]] = {
                     "against the barycentric correction: the structured \"rastering\" of stellar lines "
                     "sweeping across fixed telluric lines."),
     "nightly_vs_conditions": (3, "Combined nightly RV error (weighted over all simulated orders) against "
-                                 "airmass, PWV and BC for three methods: the uncorrected error follows "
-                                 "PWV and BC; the corrected ones shrink and lose most of that structure."),
+                                 "airmass, PWV and BC for three methods. Where tellurics drive the error, "
+                                 "the uncorrected RV correlates with PWV and BC; a good correction "
+                                 "removes that correlation along with the scatter."),
     "orders_rms": (4, "RMS over nights of each order's RV error vs wavelength per method, with an "
                       "11-order moving average and the per-order photon limit at SNR 100."),
     "fig5_information_content": (5, "Per-order telluric RV error against the order's stellar RV "
@@ -403,7 +404,8 @@ FIGURE_CAPTIONS: dict[str, tuple[int, str]] = {
                        "the SNR=100 photon limit of each band marked (dashed)."),
     "rv_vs_time": (7, "Combined nightly RV vs time per method next to a 25 cm/s Earth-analog signal."),
     "residual_vs_depth": (8, "Forward-model flux residual RMS vs telluric absorption depth in 50 bins, "
-                             "from the simulated fits: the K-profile residual grows with line depth."),
+                             "from the simulated fits: the K-profile residual is expected to grow with "
+                             "line depth, the perfect-knowledge control to stay at the floor."),
 }
 
 
@@ -434,8 +436,12 @@ def spectra_from_products(data: DataDir, stars: Sequence[str], *, site: str = "k
         A product is missing (the message names the ``data build`` command).
     """
     from engine.atmosphere import load_telluric_state, transmission
-    from engine.stars import load_star
     from engine.stars.presets import STARS
+
+    try:
+        from engine.stars import load_star  # the contract (docs/architecture.md)
+    except ImportError:  # pragma: no cover - until the package re-exports it
+        from engine.stars.products import load_star
 
     out: dict[str, Spectrum] = {}
     for star in stars:
@@ -537,7 +543,13 @@ def report_html(
     parts.append("<h2>Figures</h2>")
     if notes:
         parts.append("<ul>" + "".join(f"<li class='warn'>{html.escape(n)}</li>" for n in notes) + "</ul>")
-    for stem, path in sorted(figures.items(), key=lambda kv: (FIGURE_CAPTIONS[_stem_key(kv[0])][0], kv[0])):
+    stars = list(tables)
+
+    def order(item: tuple[str, Path]) -> tuple[int, int]:
+        head = item[0].split("_", 1)[0]
+        return FIGURE_CAPTIONS[_stem_key(item[0])][0], stars.index(head) if head in stars else -1
+
+    for stem, path in sorted(figures.items(), key=order):
         num, cap = FIGURE_CAPTIONS[_stem_key(stem)]
         who = stem.split("_", 1)[0] if stem.split("_", 1)[0] in tables else " and ".join(tables)
         parts.append(f"<figure><img src='{_img(path)}' alt='figure {num}: {html.escape(stem)}'>"
