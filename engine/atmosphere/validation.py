@@ -405,3 +405,42 @@ def kitt_peak_fts(
     out["zero_point_km_s"] = zp
     out["K_offset_after_H_zero_point_km_s"] = float(np.median(out["bands"]["K"]["offsets_km_s"] - zp))
     return out
+
+
+MODTRAN_BANDS_NM: tuple[tuple[float, float], ...] = (
+    (640.0, 660.0),
+    (690.0, 740.0),
+    (780.0, 850.0),
+    (890.0, 990.0),
+    (1100.0, 1170.0),
+)
+
+
+def modtran_equivalent_widths(
+    data: Any, *, pwv_mm: float = 5.0, bands: tuple[tuple[float, float], ...] = MODTRAN_BANDS_NM
+) -> dict[tuple[float, float], tuple[float, float]]:
+    """Water band equivalent widths (nm, zenith) vs the pwv_kpno MODTRAN model of Kitt Peak.
+
+    The ``kpno_pwv`` source's ``atm_model.csv`` tabulates the H2O optical depth per mm of
+    PWV (300-1200 nm, 0.05 A) from MODTRAN; band-integrated equivalent widths
+    ``W = integral (1 - exp(-tau)) dlambda`` are resolution-independent, so they compare
+    the line strengths and column without the line shapes.  Returns band ->
+    (this engine, MODTRAN).
+    """
+    from engine.atmosphere.synthesis import AtmosphereSpec, synthesize
+
+    table = np.loadtxt(
+        data.raw("kpno_pwv") / "pwv_kpno/site_data/kitt_peak/atm_model.csv", delimiter=",", skiprows=1
+    )
+    wl_m, k = table[:, 0] / 10.0, table[:, 1]
+    out = {}
+    for a, b in bands:
+        grid = LogGrid.covering(a, b)
+        tau, _ = synthesize(data, AtmosphereSpec("kitt_peak", 1, pwv_ref_mm=pwv_mm), grid, species=("h2o",))
+        wl = grid.wavelength_nm()
+        sel = (wl_m > a) & (wl_m < b)
+        out[(a, b)] = (
+            float(np.trapezoid(1.0 - np.exp(-tau["h2o"]), wl)),
+            float(np.trapezoid(1.0 - np.exp(-pwv_mm * k[sel]), wl_m[sel])),
+        )
+    return out

@@ -15,7 +15,11 @@ import numpy as np
 import pytest
 
 from engine.atmosphere.synthesis import H2O_HITRAN2012_ONLY
-from engine.atmosphere.validation import kitt_peak_fts, tapas_paranal_1175, tapas_paranal_k
+from engine.atmosphere.validation import (
+    kitt_peak_fts,
+    tapas_paranal_1175,
+    tapas_paranal_k,
+)
 from engine.data import DataDir
 
 pytestmark = [pytest.mark.shared_data, pytest.mark.slow]
