@@ -71,3 +71,19 @@ def test_progress_reports_stages() -> None:
     assert stages[0] == "nights" and stages[-1] == "assemble"
     fr = [f for s, f in seen if s == "orders"]
     assert fr[0] == 0.0 and fr[-1] == 1.0 and fr == sorted(fr)
+
+
+def test_photon_noise_scatter_matches_the_photon_limit() -> None:
+    """Monte Carlo: with photon noise of continuum SNR 100 per pixel and no tellurics, the
+    forward model's nightly scatter is the Butler/Bouchy photon limit (its estimator is
+    least squares on sqrt(F)/SNR noise: near-optimal for lines of modest depth)."""
+    cfg = SimulationConfig(min_nm=1000.0, max_nm=1008.0, n_orders=1, n_nights=300, include_tellurics=False,
+                           photon_noise_snr=100.0, methods=("ccf_no_correction", "forward_model"))
+    res = run_simulation(cfg, analytic_inputs(cfg, star_lines_per_nm=4.0, star_depth_max=0.3))
+    expected = res.photon_sigma_m_s(100.0)[0]
+    scatter = np.std(res.rv_m_s["forward_model"][:, 0])
+    assert scatter == pytest.approx(expected, rel=0.15)  # 300 nights: std known to 4%
+    assert abs(np.mean(res.rv_m_s["forward_model"])) < 4 * expected / np.sqrt(300)  # unbiased
+    assert np.std(res.rv_m_s["ccf_no_correction"][:, 0]) > 0.9 * expected  # no method beats the limit
+    again = run_simulation(cfg, analytic_inputs(cfg, star_lines_per_nm=4.0, star_depth_max=0.3))
+    np.testing.assert_array_equal(again.rv_m_s["forward_model"], res.rv_m_s["forward_model"])  # seeded
