@@ -242,16 +242,17 @@ def test_report_opens_in_headless_chromium_and_every_image_loads(study, tmp_path
 # ----------------------------------------------------------------------------- real products
 
 
-def test_real_study_expectations() -> None:
+@pytest.mark.parametrize("star", ["M2V", "G2V"])
+def test_real_study_expectations(star: str) -> None:
     """NIR arm worse than visible without correction; J and K among the worst bands.
 
-    Needs real tellurics: runs on the cached fiducial M2V study of the user's data
+    Needs real tellurics: runs on the cached fiducial study of the user's data
     directory (``telluric-rv reproduce`` puts it there), skips otherwise.
     """
     data = DataDir(default_data_root())
-    if R.missing_products(data, [R.study_config("M2V")]):
-        pytest.skip("real data products not built (telluric-rv data build)")
-    cfg = R.study_config("M2V")
+    cfg = R.study_config(star)
+    if R.missing_products(data, [cfg]):
+        pytest.skip(f"real data products for {star} not built (telluric-rv data build)")
     res = ResultCache(data.cache).get(cfg.key(data_checksums(cfg, data)))
     if res is None:
         pytest.skip("fiducial study not cached yet (run telluric-rv reproduce)")
