@@ -59,7 +59,8 @@ N_DEPTH_BINS = 50
 _ROOT_ITER = 60  # Illinois iterations at most (typically ~10 to 1e-13 samples)
 _GN_TOL_V_M_S = 1e-4  # Gauss-Newton stops when |dv| < 0.1 mm/s (error ~ next step ~ 1e-6 m/s) ...
 _GN_TOL_ALPHA = 1e-5  # ... and every |d alpha| < 1e-5
-_CHORD_AFTER = 2  # full Gauss-Newton steps before the Jacobian is frozen (chord method)
+_CHORD_DELTA = 0.1  # samples: Jacobian frozen (chord method) after a full step smaller than this ...
+_CHORD_ALPHA = 0.02  # ... and than this in every optical-depth scale
 _MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
 
 
@@ -343,6 +344,7 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
     bad = np.zeros(nn, dtype=bool)
     jac_all = np.zeros((nn, 1 + nf, lsf.n_pix))
     normal = np.zeros((nn, 1 + nf, 1 + nf))
+    settled = False
     for it in range(max_iter + 1):
         idx = np.flatnonzero(active)
         if idx.size == 0:
@@ -351,7 +353,7 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
         tf = tau_fit if every else tau_fit[idx]
         stats.iterations = max(stats.iterations, it)
         last = it == max_iter
-        chord = it >= _CHORD_AFTER  # reuse the Jacobian: parameters have settled
+        chord = settled  # reuse the Jacobian once the parameters have settled
         s, ds = shifter(theta[idx, 0], derivative=not (last or chord))
         base = od_frozen if every else od_frozen[idx]
         if nf:
@@ -398,6 +400,11 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
             theta[idx[~ok], 0] = delta0[idx[~ok]]
         done = (np.abs(step[:, 0]) < tol_delta) & np.all(np.abs(step[:, 1:]) < _GN_TOL_ALPHA, axis=1)
         active[idx[done]] = False
+        # after a small full step the Jacobian changes by < ~2% (line widths are >= 10
+        # samples): freeze it (chord method), convergence stays fast and steps get cheap
+        if not settled and np.max(np.abs(step[:, 0])) < _CHORD_DELTA and (
+                nf == 0 or np.max(np.abs(step[:, 1:])) < _CHORD_ALPHA):
+            settled = True
     stats.out_of_window += int(bad.sum())
     return np.where(bad, np.nan, theta[:, 0]), resid
 
