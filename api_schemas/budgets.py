@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Self
 
-from pydantic import ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from api_schemas._base import Method, RangePresetId, SiteId, StarId, StrictModel
 
@@ -175,22 +175,31 @@ class BudgetRequest(StrictModel):
         "the coverage, else the whole coverage)",
     )
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
-        if self.methods is not None and len(set(self.methods)) != len(self.methods):
+    @field_validator("methods")
+    @classmethod
+    def _unique_methods(cls, methods: list[Method] | None) -> list[Method] | None:
+        if methods is not None and len(set(methods)) != len(methods):
             raise ValueError("methods must not repeat")
-        lo, hi = self.coverage.min_nm, self.coverage.max_nm
-        for i, r in enumerate(self.ranges or ()):
+        return methods
+
+    @field_validator("ranges")
+    @classmethod
+    def _ranges_inside_coverage(cls, ranges: list[RangeSpec] | None, info: ValidationInfo) -> Any:
+        coverage = info.data.get("coverage")
+        if ranges is None or coverage is None:
+            return ranges
+        lo, hi = coverage.min_nm, coverage.max_nm
+        for i, r in enumerate(ranges):
             if r.min_nm is not None and r.max_nm is not None and (r.min_nm < lo or r.max_nm > hi):
                 raise ValueError(
-                    f"ranges[{i}] ({r.min_nm:g}-{r.max_nm:g} nm) lies outside the "
-                    f"simulated coverage {lo:g}-{hi:g} nm"
+                    f"ranges[{i}] ({r.min_nm:g}-{r.max_nm:g} nm) lies outside the simulated coverage "
+                    f"{lo:g}-{hi:g} nm"
                 )
-        labels = [r.label for r in self.ranges or ()]
+        labels = [r.label for r in ranges]
         dup = sorted({x for x in labels if labels.count(x) > 1})
         if dup:
-            raise ValueError(f"range names must be unique; repeated: {dup}")
-        return self
+            raise ValueError(f"range names must be unique; repeated: {dup} (set name)")
+        return ranges
 
     def method_ids(self) -> tuple[str, ...]:
         """Requested methods in canonical order."""

@@ -34,7 +34,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     settings = ServiceSettings.from_env()
     if args.workers is not None:
         settings = dataclasses.replace(settings, workers=max(1, args.workers))
-    uvicorn.run(
-        create_app(settings), host=args.host, port=args.port, log_level=args.log_level, access_log=False
-    )
+    loader = None
+    if args.analytic_inputs:
+        from service.analytic import AnalyticInputsLoader
+
+        loader = AnalyticInputsLoader()
+    app = create_app(settings, inputs_loader=loader)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=False)
     return 0
