@@ -57,7 +57,7 @@ def main() -> int:
             budget(res, [resolve_range(s) for s in names])
         per_all = (time.perf_counter() - t0) / n
     print(f"cache load (npz, 365 x 230 x 5): {t_load * 1e3:.1f} ms")
-    print(f"first range query on a freshly loaded result (per-order RMS computed): {t_cold * 1e3:.2f} ms")
+    print(f"first range query on a freshly loaded result: {t_cold * 1e3:.2f} ms")
     print(f"range query, 1 range x 5 methods: {per * 1e3:.2f} ms (goal < 5 ms)")
     print(f"range query, 11 ranges x 5 methods: {per_all * 1e3:.2f} ms")
     return 0

@@ -63,10 +63,13 @@ class ResultCache:
         arrays, meta = load_arrays(p)
         rv = {m: arrays[f"rv__{m}"] for m in meta["methods"]}
         extras = {k[len("extra__"):]: v for k, v in arrays.items() if k.startswith("extra__")}
+        config = _config_from(meta["config"])
+        # per-order RMS stored with the result: the first range query needs no pass over nights
+        memo = {(m, config.rms_about): arrays[f"rms__{m}"] for m in meta["methods"] if f"rms__{m}" in arrays}
         return SimulationResult(
-            config=_config_from(meta["config"]), key=meta["key"],
+            config=config, key=meta["key"],
             **{f: arrays[f] for f in _FIELDS}, rv_m_s=rv, extras=extras,
-            provenance=meta.get("provenance", {}), warnings=tuple(meta.get("warnings", ())),
+            provenance=meta.get("provenance", {}), warnings=tuple(meta.get("warnings", ())), _memo=memo,
         )
 
     def put(self, result: SimulationResult) -> Path:
@@ -75,6 +78,7 @@ class ResultCache:
         arrays: dict[str, np.ndarray] = {f: np.asarray(getattr(result, f)) for f in _FIELDS}
         arrays.update({f"rv__{m}": np.asarray(v) for m, v in result.rv_m_s.items()})
         arrays.update({f"extra__{k}": np.asarray(v) for k, v in result.extras.items()})
+        arrays.update({f"rms__{m}": np.asarray(result.rms_m_s(m)) for m in result.rv_m_s})
         meta = {
             "key": result.key,
             "config": result.config.physics(),
