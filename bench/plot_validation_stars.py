@@ -31,6 +31,7 @@ from engine.stars.normalize import planck_lambda
 from engine.stars.presets import StarPreset
 from engine.stars.products import load_star, synthesize_star
 from engine.stars.validation import (
+    coverage_mask,
     line_minimum_offsets_km_s,
     lsf_gaussian,
     pearson,
@@ -55,14 +56,16 @@ def synthmag(data: DataDir, out: Path, workers: int) -> None:
         w = spec.wavelength_nm()
         ours = lsf_gaussian(spec.grid, np.asarray(spec.flux), 50_000.0)
         ref = lsf_gaussian(spec.grid, np.interp(w, wr, fr), 50_000.0)
-        _, offs = window_offsets_km_s(spec.grid, ours, ref, window_nm=0.5)
-        print(f"| {band} {lo:.0f}-{hi:.0f} nm | {pearson(ours, ref):.3f} | {np.median(offs):+.3f} | "
-              f"{np.percentile(np.abs(offs), 68):.2f} | {offs.size} |")
+        ok = coverage_mask(w, wr)
+        _, offs = window_offsets_km_s(spec.grid, ours, ref, window_nm=0.5, valid=ok)
+        print(f"| {band} {lo:.0f}-{hi:.0f} nm (reference-covered part) | {pearson(ours[ok], ref[ok]):.3f} | "
+              f"{np.median(offs):+.3f} | {np.percentile(np.abs(offs), 68):.2f} | {offs.size} |")
+        ref = np.where(ok, ref, np.nan)
         fig, axes = plt.subplots(2, 1, figsize=(10, 6))
         axes[0].plot(w, ref, lw=0.5, label="SYNTHMAG (PHOENIX NextGen, VALD)")
         axes[0].plot(w, ours, lw=0.5, label="this work (SME, MARCS, linemake)")
         axes[0].set_title(f"{band} band, Teff 3500 K, log g 4.5, [M/H] 0, both at R = 50,000")
-        axes[0].legend(fontsize=8)
+        axes[0].legend(fontsize=8, loc="lower right")
         m = (w > zoom[0]) & (w < zoom[1])
         axes[1].plot(w[m], ref[m], lw=0.8)
         axes[1].plot(w[m], ours[m], lw=0.8)

@@ -58,6 +58,18 @@ def lsf_gaussian(grid: LogGrid, flux: NDArray[np.float64], resolving_power: floa
     return gaussian_filter1d(np.asarray(flux, dtype=np.float64), sigma, mode="nearest")
 
 
+def coverage_mask(wave_nm: NDArray[np.float64], ref_wave_nm: NDArray[np.float64],
+                  max_gap_factor: float = 3.0) -> NDArray[np.bool_]:
+    """Where ``wave_nm`` lies between reference samples closer than ``max_gap_factor``
+    times the reference's median step (reference files can have gaps: the SYNTHMAG H
+    file skips 1620-1710 nm)."""
+    step = float(np.median(np.diff(ref_wave_nm)))
+    k = np.clip(np.searchsorted(ref_wave_nm, wave_nm), 1, ref_wave_nm.size - 1)
+    gap = ref_wave_nm[k] - ref_wave_nm[k - 1]
+    inside = (wave_nm >= ref_wave_nm[0]) & (wave_nm <= ref_wave_nm[-1])
+    return inside & (gap <= max_gap_factor * step)
+
+
 def pearson(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
     """Pearson correlation coefficient."""
     return float(np.corrcoef(a, b)[0, 1])
@@ -65,11 +77,12 @@ def pearson(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
 
 def window_offsets_km_s(
     grid: LogGrid, ours: NDArray[np.float64], ref: NDArray[np.float64], *, window_nm: float = 0.5,
-    max_lag_km_s: float = 6.0, min_rms: float = 0.005,
+    max_lag_km_s: float = 6.0, min_rms: float = 0.005, valid: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Window centres (nm) and velocity offsets (km/s, positive: ours redder than ref).
 
-    Windows whose spectra are nearly flat (rms < ``min_rms``) are skipped.
+    Windows whose spectra are nearly flat (rms < ``min_rms``) or that contain samples
+    outside ``valid`` are skipped.
     """
     w = grid.wavelength_nm()
     dv = grid.velocity_step_km_s
@@ -77,6 +90,8 @@ def window_offsets_km_s(
     centres, offsets = [], []
     for a in np.arange(w[0], w[-1] - window_nm / 2, window_nm):
         m = (w >= a) & (w < a + window_nm)
+        if valid is not None and not np.all(valid[m]):
+            continue
         x, y = ours[m] - ours[m].mean(), ref[m] - ref[m].mean()
         if x.size < 4 * max_lag or x.std() < min_rms or y.std() < min_rms:
             continue
