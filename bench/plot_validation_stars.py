@@ -27,8 +27,7 @@ import numpy as np
 
 from engine.data import DataDir
 from engine.stars.information import information_per_chunk
-from engine.stars.normalize import planck_lambda
-from engine.stars.presets import StarPreset
+from engine.stars.presets import STARS, StarPreset
 from engine.stars.products import load_star, synthesize_star
 from engine.stars.validation import (
     coverage_mask,
@@ -120,20 +119,38 @@ def solar(data: DataDir, out: Path) -> None:
     print("\n".join(rows))
 
 
+def _sed_photons(data: DataDir, sid: str, centres: np.ndarray, chunk_nm: float) -> np.ndarray:
+    """Mean photon flux (lambda F_lambda, SME's line-blanketed absolute flux) per chunk."""
+    from engine.stars.products import LINEMAKE_DIR, MARCS_DIR, PRESET_SYNTHESIS, SEGMENT_DIR, _pins
+    from engine.stars.synthesis import SynthesisSettings, synthesize
+
+    star = STARS[sid]
+    over = {k: tuple(v) if isinstance(v, list) else v for k, v in PRESET_SYNTHESIS.get(sid, {}).items()}
+    lo, hi = float(centres[0] - chunk_nm), float(centres[-1] + chunk_nm)
+    syn = synthesize(star.teff_k, star.logg, star.mh, lo, hi,
+                     marcs_dir=data.raw("marcs_atmospheres") / MARCS_DIR,
+                     linemake_dir=data.raw("linemake_lists") / LINEMAKE_DIR,
+                     cache_dir=data.product(SEGMENT_DIR), settings=SynthesisSettings(**over), pins=_pins(),
+                     workers=1)
+    w = syn.grid.wavelength_nm()
+    photons = syn.flux * w
+    idx = np.searchsorted(w, np.stack([centres - chunk_nm / 2, centres + chunk_nm / 2]))
+    return np.array([photons[a:b].mean() for a, b in idx.T])
+
+
 def information(data: DataDir, out: Path) -> None:
     fig, ax = plt.subplots(figsize=(10, 4.5))
     for sid, color in (("M2V", "C3"), ("G2V", "C0")):
-        s = load_star(data, sid)
+        s = load_star(data, sid, min_nm=350.0, max_nm=2500.0)
         c, sig = information_per_chunk(s.grid, np.asarray(s.flux), chunk_nm=10.0, snr=100.0)
-        lam = np.linspace(300.0, 3000.0, 2701)
-        peak = float(np.max(planck_lambda(lam, s.preset.teff_k) * lam))
-        weight = np.sqrt(planck_lambda(c, s.preset.teff_k) * c / peak)
+        ph = _sed_photons(data, sid, c, 10.0)
+        weight = np.sqrt(ph / ph.max())
         ax.semilogy(c, sig, color=color, lw=0.8, ls="--", label=f"{sid}, SNR 100 per pixel everywhere")
         ax.semilogy(c, sig / weight, color=color, lw=1.2,
-                    label=f"{sid}, SNR 100 at the photon peak, scaling as sqrt(photons)")
+                    label=f"{sid}, SNR 100 at the photon-flux peak, scaling as sqrt(photons)")
         best = c[np.argsort(sig / weight)[:5]]
         print(f"| {sid} | {c[np.argmin(sig)]:.0f} | {c[np.argmin(sig / weight)]:.0f} | "
-              f"{', '.join(f'{b:.0f}' for b in sorted(best))} |")
+              f"{', '.join(f'{b:.0f}' for b in sorted(best))} | {c[np.argmax(ph)]:.0f} |")
     ax.set_xlabel("vacuum wavelength (nm)")
     ax.set_ylabel("photon-limited sigma per 10 nm (m/s)")
     ax.set_title("RV information content (Butler et al. 1996), R = 120,000, 3 px per FWHM")
