@@ -173,15 +173,17 @@ class SimulationInputs:
                 )
 
 
-def input_margin_km_s(bc_amplitude_km_s: float, ccf_window_km_s: float,
-                      injected_rv_m_s: float = 0.0) -> float:
-    """Velocity margin the inputs need beyond the simulated range (km/s).
+def input_margin_km_s(config: Any) -> float:
+    """Velocity margin (km/s) the inputs need beyond the simulated range.
 
-    The stellar spectrum is shifted by up to ``|BC| + |v_inj|`` plus the search
-    window, the LSF kernel reaches 5-10 sigma (< 15 km/s at R >= 1000 is not
-    guaranteed, so low-R runs need wider inputs), and 10 km/s are kept spare.
+    The stellar spectrum is shifted by up to ``|BC| + |v_inj|`` (|BC| <= 30.3 km/s with
+    the astropy nights model, else the sine's amplitude) plus the search window, the
+    LSF kernel reaches ``lsf_truncation_sigma`` sigma, and 15 km/s are kept spare
+    (spline taps, pixel half-widths).
     """
-    return bc_amplitude_km_s + ccf_window_km_s + abs(injected_rv_m_s) / 1e3 + 20.0
+    bc = 30.3 if config.airmass_model == "astropy" else config.bc_amplitude_km_s
+    reach = config.lsf_truncation_sigma * C_KM_S / (config.resolving_power * math.sqrt(8.0 * math.log(2.0)))
+    return bc + config.ccf_window_km_s + abs(config.injected_rv_m_s) / 1e3 + reach + 15.0
 
 
 # --------------------------------------------------------------------------- analytic
@@ -284,8 +286,7 @@ def analytic_inputs(
         Seed of the line draws and PWV samples.
     """
     if margin_km_s is None:
-        margin_km_s = input_margin_km_s(config.bc_amplitude_km_s, config.ccf_window_km_s,
-                                        config.injected_rv_m_s) + 5.0
+        margin_km_s = input_margin_km_s(config) + 5.0
     f = math.exp(margin_km_s / C_KM_S)
     grid = LogGrid.covering(config.min_nm / f, config.max_nm * f, NATIVE_STEP)
     rng = np.random.default_rng(seed)
@@ -361,7 +362,7 @@ def inputs_from_spectra(
     """
     from scipy.interpolate import make_interp_spline
 
-    margin = input_margin_km_s(config.bc_amplitude_km_s, config.ccf_window_km_s, config.injected_rv_m_s) + 2.0
+    margin = input_margin_km_s(config) + 2.0
     f = math.exp(margin / C_KM_S)
     grid = LogGrid.covering(config.min_nm / f, config.max_nm * f, NATIVE_STEP)
     lam = grid.wavelength_nm()
@@ -473,7 +474,7 @@ def load_inputs(config: Any, data: Any) -> SimulationInputs:
     from engine.atmosphere import load_pwv_climatology
     from engine.stars import load_star
 
-    margin = input_margin_km_s(config.bc_amplitude_km_s, config.ccf_window_km_s, config.injected_rv_m_s)
+    margin = input_margin_km_s(config)
     f = math.exp((margin + 2.0) / C_KM_S)
     lo, hi = config.min_nm / f, config.max_nm * f
     try:

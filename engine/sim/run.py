@@ -175,9 +175,7 @@ def run_simulation(
     if workers < 1:
         raise ValueError(f"workers={workers}: must be >= 1")
     workers = min(workers, os.cpu_count() or 1, config.n_orders)
-    inputs.check_covers(config.min_nm, config.max_nm,
-                        input_margin_km_s(config.bc_amplitude_km_s, config.ccf_window_km_s,
-                                          config.injected_rv_m_s) - 10.0)
+    inputs.check_covers(config.min_nm, config.max_nm, input_margin_km_s(config) - 10.0)
     if progress:
         progress("nights", 0.0, f"{config.n_nights} nights")
     nights = make_nights(config, inputs)

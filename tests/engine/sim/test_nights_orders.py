@@ -52,7 +52,7 @@ def test_calendar_and_bc_formula() -> None:
 def test_astropy_nights_real_barycentric_correction() -> None:
     cfg = SimulationConfig(min_nm=1000.0, max_nm=1010.0, n_orders=1, n_nights=365, airmass_model="astropy",
                            target_ra_deg=165.83, target_dec_deg=35.97)  # HD 95735
-    inputs = analytic_inputs(cfg, margin_km_s=60.0)
+    inputs = analytic_inputs(cfg)  # margins cover the real BC (up to 30.3 km/s)
     n = make_nights(cfg, inputs)
     z = math.radians(abs(inputs.true.latitude_deg - cfg.target_dec_deg))
     np.testing.assert_allclose(n.airmass, 1.0 / math.cos(z), rtol=2e-3)  # upper transit every night
@@ -103,3 +103,14 @@ def test_rapidity_composes_velocities_relativistically() -> None:
     v1, v2 = 30.0, 0.01  # km/s
     v = velocity_from_rapidity(rapidity(v1) + rapidity(v2))
     assert v == pytest.approx((v1 + v2) / (1 + v1 * v2 / C_KM_S**2), rel=1e-14)
+
+
+def test_astropy_nights_run_end_to_end() -> None:
+    from engine.sim import run_simulation
+
+    cfg = SimulationConfig(min_nm=1000.0, max_nm=1008.0, n_orders=1, n_nights=30, airmass_model="astropy",
+                           target_ra_deg=165.83, target_dec_deg=35.97,
+                           methods=("ccf_division", "forward_model"))
+    res = run_simulation(cfg, analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines_per_nm=1.0))
+    assert np.max(np.abs(res.bc_km_s)) > 20.0  # real BC, beyond the 10.7 km/s sine
+    assert np.max(np.abs(res.rv_m_s["forward_model"])) < 1e-3
