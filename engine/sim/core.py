@@ -518,10 +518,10 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
         if "ccf_no_correction" in methods:
             spectra["ccf_no_correction"] = obs
         if need_true_div:
-            spectra["ccf_division"] = obs / tconv
+            spectra["ccf_division"] = _divide(obs, tconv)
         if need_mism:
             t_m = np.exp(-_optical_depth(task.tau_mismatch, task.scale_mismatch[sl], st_mism))
-            spectra["ccf_division_mismatch"] = obs / lsf(t_m)
+            spectra["ccf_division_mismatch"] = _divide(obs, lsf(t_m))
             del t_m
         for name, o in spectra.items():
             d, edge = ccf_shift(o @ up.T, gram, j_lo, center, task.window_samples, task.spline_order)
@@ -563,6 +563,16 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
         fm_iterations={m: st.iterations for m, st in stats.items()}, n_pix=geom.n_pix,
         warnings=tuple(warnings),
     )
+
+
+def _divide(obs: FloatArray, tconv: FloatArray) -> FloatArray:
+    """Telluric division; pixels whose convolved transmission underflows carry no photons.
+
+    Both ``K[S T]`` and ``K[T]`` are sums of positive terms, so their ratio keeps full
+    precision down to the smallest normal numbers; where ``K[T] < 1e-300`` (a saturated
+    band, no light at all) the pixel is set to the continuum, 1 (no information).
+    """
+    return np.divide(obs, tconv, out=np.ones_like(obs), where=tconv > 1e-300)
 
 
 def _rv_error(x: FloatArray, rapidity_injected: float) -> FloatArray:

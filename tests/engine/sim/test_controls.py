@@ -87,3 +87,14 @@ def test_photon_noise_scatter_matches_the_photon_limit() -> None:
     assert np.std(res.rv_m_s["ccf_no_correction"][:, 0]) > 0.9 * expected  # no method beats the limit
     again = run_simulation(cfg, analytic_inputs(cfg, star_lines_per_nm=4.0, star_depth_max=0.3))
     np.testing.assert_array_equal(again.rv_m_s["forward_model"], res.rv_m_s["forward_model"])  # seeded
+
+
+def test_saturated_band_stays_finite() -> None:
+    """A black telluric line (tau = 2000: the transmission underflows to 0) breaks nothing."""
+    cfg = SimulationConfig(**BASE)
+    inputs = analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines={"h2o": ([1002.0, 1010.0], [2000.0, 5.0])})
+    res = run_simulation(cfg, inputs)
+    assert res.extras["max_telluric_depth"][0] == pytest.approx(1.0)
+    for m in METHODS:
+        assert np.all(np.isfinite(res.rv_m_s[m])), m
+    assert np.max(np.abs(res.rv_m_s["forward_model"])) < MM_S
