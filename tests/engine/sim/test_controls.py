@@ -92,9 +92,10 @@ def test_photon_noise_scatter_matches_the_photon_limit() -> None:
 def test_saturated_band_stays_finite() -> None:
     """A black telluric line (tau = 2000: the transmission underflows to 0) breaks nothing."""
     cfg = SimulationConfig(**BASE)
-    inputs = analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines={"h2o": ([1002.0, 1010.0], [2000.0, 5.0])})
+    lines = {"h2o": ([1002.0, 1010.0], [2000.0, 5.0])}
+    inputs = analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines=lines)
     res = run_simulation(cfg, inputs)
-    assert res.extras["max_telluric_depth"][0] == pytest.approx(1.0)
+    assert res.extras["max_telluric_depth"][0] > 0.95  # black core, softened by the LSF
     for m in METHODS:
         assert np.all(np.isfinite(res.rv_m_s[m])), m
     assert np.max(np.abs(res.rv_m_s["forward_model"])) < MM_S
