@@ -26,6 +26,8 @@ Synthesis sources can normalise by SME's exact continuum instead
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,6 +81,7 @@ def fit_continuum(
     clip_sigma: float = 2.0,
     tolerance: float = 2e-3,
     iterations: int = 6,
+    breaks_nm: tuple[float, ...] = (364.7, 820.6, 1458.8),
 ) -> ContinuumFit:
     """Continuum of an absolute (or relative) flux spectrum; see the module notes.
 
@@ -98,6 +101,10 @@ def fit_continuum(
         One-sided rejection threshold below the fit, robust sigmas.
     tolerance : float
         Refine a section only if its power law departs from 1 by more than this.
+    breaks_nm : tuple of float
+        Continuum discontinuities (vacuum nm: the Balmer, Paschen and Brackett series
+        limits, 364.7, 820.6 and 1458.8 nm) across which sections are not blended; the
+        power-law pass is run separately on each side.
 
     Raises
     ------
@@ -130,16 +137,43 @@ def fit_continuum(
         keep = new
     bb = np.exp(p[0]) * planck_lambda(wave, p[1])
 
-    # power-law refinement per section, blended by triangular weights
-    n_sec = max(1, round((x[-1] - x[0]) / section_ln_width))
-    centres = np.linspace(x[0], x[-1], n_sec + 1) if n_sec > 1 else np.array([x[0], x[-1]])
-    h = centres[1] - centres[0]
+    # power-law refinement per section, blended by triangular weights, never across a
+    # continuum discontinuity (Balmer, Paschen, Brackett edges)
     lq = le - np.log(np.exp(p[0]) * planck_lambda(we, p[1]))
+    corr = np.zeros_like(x)
+    refined = n_sections = 0
+    edges = [x[0], *[math.log(b) for b in breaks_nm if x[0] < math.log(b) < x[-1]], x[-1] + 1e-12]
+    for a, b in itertools.pairwise(edges):
+        out = (x >= a) & (x < b)
+        env = (xe >= a) & (xe < b)
+        if out.sum() < 2:
+            continue
+        if env.sum() < 3:  # too short to fit: continue the neighbour's level (no correction)
+            continue
+        c_piece, r_piece, n_piece = _refine(x[out], xe[env], lq[env], section_ln_width, clip_sigma,
+                                            tolerance, iterations)
+        corr[out] = c_piece
+        refined += r_piece
+        n_sections += n_piece
+    return ContinuumFit(continuum=bb * np.exp(corr), bb_teff_k=float(p[1]), bb_scale=float(np.exp(p[0])),
+                        sections_refined=refined, n_sections=n_sections)
+
+
+def _refine(
+    x: NDArray[np.float64], xe: NDArray[np.float64], lq: NDArray[np.float64], section_ln_width: float,
+    clip_sigma: float, tolerance: float, iterations: int,
+) -> tuple[NDArray[np.float64], int, int]:
+    """Blended per-section linear fits of log(envelope / blackbody) vs ln(lambda) (power laws)."""
+    n_sec = max(1, round((x[-1] - x[0]) / section_ln_width))
+    centres = np.linspace(x[0], x[-1], n_sec + 1)
+    h = max(centres[1] - centres[0], 1e-12)
     corr_num = np.zeros_like(x)
     corr_den = np.zeros_like(x)
     refined = 0
     for c in centres:
         sel = np.abs(xe - c) <= h
+        w = np.clip(1.0 - np.abs(x - c) / h, 0.0, None)
+        corr_den += w
         if sel.sum() < 3:
             continue
         k = np.ones(sel.sum(), dtype=bool)
@@ -152,15 +186,11 @@ def fit_continuum(
                 break
             k = new
             coef = np.polyfit(xs[k] - c, ys[k], 1)
-        w = np.clip(1.0 - np.abs(x - c) / h, 0.0, None)
-        span = np.array([-h, h])
-        if np.max(np.abs(np.expm1(np.polyval(coef, span)))) > tolerance:
+        if np.max(np.abs(np.expm1(np.polyval(coef, np.array([-h, h]))))) > tolerance:
             corr_num += w * np.polyval(coef, x - c)
             refined += 1
-        corr_den += w
     corr = np.where(corr_den > 0, corr_num / np.where(corr_den > 0, corr_den, 1.0), 0.0)
-    return ContinuumFit(continuum=bb * np.exp(corr), bb_teff_k=float(p[1]), bb_scale=float(np.exp(p[0])),
-                        sections_refined=refined, n_sections=centres.size)
+    return corr, refined, centres.size
 
 
 def normalise(

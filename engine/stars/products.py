@@ -3,8 +3,9 @@
 Each is the SME synthesis of the preset (:mod:`engine.stars.synthesis`), continuum
 normalised (blackbody + power law, METHOD.md), resampled onto the native
 :class:`~engine.grid.LogGrid` (step 1e-6), rotationally broadened (Gray 2005), over
-348-2510 nm by default (350-2500 nm plus Doppler margins).  Arrays: ``flux`` (that spectrum), ``flux_true_continuum``
-(the same synthesis divided by SME's exact continuum instead, for diagnostics) and
+348-2510 nm by default (350-2500 nm plus Doppler margins).  Arrays: ``flux`` (that
+spectrum), ``flux_true_continuum`` (the same synthesis divided by SME's exact
+continuum instead, for diagnostics) and
 ``grid`` = (start, n) with ``step``.  Segments are cached under
 ``products/stars/segments/`` so an interrupted build resumes; parameters ``min_nm``
 / ``max_nm`` let tests build a slice through the same code path.
@@ -72,6 +73,7 @@ def synthesize_star(
     settings: SynthesisSettings | None = None,
     normalisation: str = "blackbody_powerlaw",
     min_context_nm: float = 10.0,
+    continuum_options: Mapping[str, Any] | None = None,
     progress: Any = None,
 ) -> tuple[StellarSpectrum, np.ndarray]:
     """Synthesise, normalise and broaden ``preset`` over ``[min_nm, max_nm]`` (cached segments).
@@ -97,7 +99,7 @@ def synthesize_star(
     )
     meta = {**syn.meta, "source": "synthesis", "preset": preset.id}
     spec = finalise(syn.grid, syn.flux, preset, continuum=syn.continuum, normalisation=normalisation,
-                    out_min_nm=min_nm, out_max_nm=max_nm, meta=meta)
+                    out_min_nm=min_nm, out_max_nm=max_nm, meta=meta, continuum_options=continuum_options)
     true = finalise(syn.grid, syn.flux, preset, continuum=syn.continuum,
                     normalisation="synthesis_continuum", out_min_nm=min_nm, out_max_nm=max_nm)
     return spec, np.asarray(true.flux)
@@ -119,6 +121,9 @@ def build_star(ctx: BuildContext) -> dict[str, Any]:
     spec, true = synthesize_star(
         ctx.data, preset, float(p["min_nm"]), float(p["max_nm"]), workers=int(p.get("workers", 2)),
         settings=settings, normalisation=str(p.get("normalisation", "blackbody_powerlaw")),
+        continuum_options=(
+            {"breaks_nm": tuple(p["continuum_breaks_nm"])} if "continuum_breaks_nm" in p else None
+        ),
         progress=ctx.report,
     )
     meta = {**spec.meta, "preset": dataclasses.asdict(preset)}
@@ -140,7 +145,8 @@ def star_product(star_id: str, **params: Any) -> Product:
         id=f"stars/{star_id}", group="stars", relpath=f"stars/{star_id}.npz", sources=_SOURCES,
         builder=build_star,
         params={"star": star_id, "min_nm": DEFAULT_MIN_NM, "max_nm": DEFAULT_MAX_NM, "workers": 2,
-                "normalisation": "blackbody_powerlaw", "synthesis": PRESET_SYNTHESIS.get(star_id, {}),
+                "normalisation": "blackbody_powerlaw", "continuum_breaks_nm": [364.7, 820.6, 1458.8],
+                "synthesis": PRESET_SYNTHESIS.get(star_id, {}),
                 **params},
         description=(f"{preset.description}: SME/MARCS/linemake synthesis, Teff {preset.teff_k:g} K, "
                      f"log g {preset.logg:g}, [M/H] {preset.mh:+g}, v sin i {preset.vsini_km_s:g} km/s"),

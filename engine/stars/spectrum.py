@@ -70,6 +70,7 @@ def finalise(
     out_max_nm: float | None = None,
     native_step: float = NATIVE_STEP,
     meta: Mapping[str, Any] | None = None,
+    continuum_options: Mapping[str, Any] | None = None,
 ) -> StellarSpectrum:
     """Normalise, resample onto the native grid, broaden and cut: every source ends here.
 
@@ -88,6 +89,8 @@ def finalise(
         Known continuum (synthesis); used when ``normalisation="synthesis_continuum"``.
     normalisation : {"blackbody_powerlaw", "synthesis_continuum", "none"}
         ``none`` for spectra that are already normalised (user files, references).
+    continuum_options : mapping, optional
+        Keyword options of :func:`engine.stars.normalize.fit_continuum`.
 
     Raises
     ------
@@ -101,7 +104,8 @@ def finalise(
     info: dict[str, Any] = dict(meta or {})
     f = np.asarray(flux, dtype=np.float64)
     if normalisation == "blackbody_powerlaw":
-        fit = fit_continuum(grid.wavelength_nm(), f, teff_guess_k=preset.teff_k)
+        opts = dict(continuum_options or {})
+        fit = fit_continuum(grid.wavelength_nm(), f, teff_guess_k=preset.teff_k, **opts)
         f = f / fit.continuum
         info["continuum_fit"] = {"bb_teff_k": fit.bb_teff_k, "sections_refined": fit.sections_refined,
                                  "n_sections": fit.n_sections}
