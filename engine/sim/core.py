@@ -145,7 +145,9 @@ class OrderResult:
     resid_count: FloatArray
     fm_iterations: Mapping[str, int]
     n_pix: int = 0
-    warnings: tuple[str, ...] = field(default_factory=tuple)
+    #: (method, kind, number of nights): kinds ``ccf_window_edge`` (NaN), ``fm_left_window``
+    #: (NaN), ``fm_not_converged`` (kept: stopped at fm_max_iter)
+    issues: tuple[tuple[str, str, int], ...] = field(default_factory=tuple)
 
 
 # --------------------------------------------------------------------------- building blocks
@@ -538,18 +540,15 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
             deltas[name][sl] = d_fm
             resid_sumsq[name] += np.bincount(bins, weights=(resid * resid).ravel(), minlength=N_DEPTH_BINS)
 
-    warnings: list[str] = []
+    issues: list[tuple[str, str, int]] = []
     for name in _CCF_NAMES:
         if name in methods and edge_count[name]:
-            warnings.append(f"order {geom.index} {name}: CCF peak at the search-window edge on "
-                            f"{edge_count[name]} nights (error beyond the window; NaN)")
+            issues.append((name, "ccf_window_edge", edge_count[name]))
     for name, st in stats.items():
         if st.unconverged:
-            warnings.append(f"order {geom.index} {name}: Gauss-Newton not converged on {st.unconverged} "
-                            f"nights after fm_max_iter={task.fm_max_iter}")
+            issues.append((name, "fm_not_converged", st.unconverged))
         if st.out_of_window:
-            warnings.append(f"order {geom.index} {name}: fit left the search window on "
-                            f"{st.out_of_window} nights (NaN)")
+            issues.append((name, "fm_left_window", st.out_of_window))
     tmean = tsum / max(nn, 1)
     photon = {
         "none": photon_sigma_snr1(f0, df0),
@@ -561,7 +560,7 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
         index=geom.index, rv_m_s=rv, photon_sigma_snr1_m_s=photon, max_depth=max_depth,
         species_max_depth=depth_true, fitted=fit, resid_sumsq=resid_sumsq, resid_count=resid_count,
         fm_iterations={m: st.iterations for m, st in stats.items()}, n_pix=geom.n_pix,
-        warnings=tuple(warnings),
+        issues=tuple(issues),
     )
 
 

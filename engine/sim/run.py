@@ -140,6 +140,30 @@ def _map_orders(tasks: Iterator[OrderTask], n: int, workers: int,
     return results
 
 
+_ISSUE_TEXT = {
+    "ccf_window_edge": "CCF peak on the edge of the search window (RV error beyond "
+                       "+-{w} km/s; set to NaN)",
+    "fm_left_window": "forward-model fit left the +-{w} km/s search window (NaN)",
+    "fm_not_converged": "Gauss-Newton not converged after fm_max_iter={it} (last iterate kept)",
+}
+
+
+def _summarise_issues(results: list[OrderResult], config: SimulationConfig) -> tuple[str, ...]:
+    """One warning per (method, kind): how many night-orders, in which orders."""
+    groups: dict[tuple[str, str], list[tuple[int, int]]] = {}
+    for r in results:
+        for method, kind, n in r.issues:
+            groups.setdefault((method, kind), []).append((r.index, n))
+    out = []
+    for (method, kind), hits in sorted(groups.items()):
+        orders = [i for i, _ in hits]
+        shown = ", ".join(str(i) for i in orders[:10]) + (", ..." if len(orders) > 10 else "")
+        text = _ISSUE_TEXT[kind].format(w=config.ccf_window_km_s, it=config.fm_max_iter)
+        out.append(f"{method}: {text} on {sum(n for _, n in hits)} night-orders in {len(orders)} "
+                   f"orders ({shown})")
+    return tuple(out)
+
+
 def run_simulation(
     config: SimulationConfig,
     inputs: SimulationInputs,
@@ -204,7 +228,7 @@ def run_simulation(
             extras[f"resid_sumsq__{m}"] = np.stack([r.resid_sumsq[m] for r in results])
             extras[f"fitted__{m}"] = np.stack([r.fitted[m] for r in results])
             extras[f"fm_iterations__{m}"] = np.array([r.fm_iterations[m] for r in results])
-    warn = tuple(w for r in results for w in r.warnings)
+    warn = _summarise_issues(results, config)
     provenance = {
         "engine_version": __version__,
         "data": dict(inputs.checksums),

@@ -99,3 +99,12 @@ def test_saturated_band_stays_finite() -> None:
     for m in METHODS:
         assert np.all(np.isfinite(res.rv_m_s[m])), m
     assert np.max(np.abs(res.rv_m_s["forward_model"])) < MM_S
+
+
+def test_fit_problems_are_summarised_as_warnings() -> None:
+    cfg = SimulationConfig(**BASE, fm_max_iter=1, methods=("ccf_division_mismatch", "forward_model_mismatch"))
+    res = run_simulation(cfg, analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines_per_nm=1.0))
+    (w,) = res.warnings
+    assert w.startswith("forward_model_mismatch: Gauss-Newton not converged after fm_max_iter=1")
+    assert "in 2 orders (0, 1)" in w
+    assert np.all(np.isfinite(res.rv_m_s["forward_model_mismatch"]))  # last iterate kept
