@@ -11,8 +11,8 @@ from service.state import ServiceState
 __all__ = ["StateDep", "get_state", "wants_csv"]
 
 
-def get_state(request: Request) -> ServiceState:
-    """The :class:`ServiceState` the lifespan opened."""
+async def get_state(request: Request) -> ServiceState:
+    """The :class:`ServiceState` the lifespan opened (async: no threadpool hop per request)."""
     return request.app.state.svc  # type: ignore[no-any-return]
 
 

@@ -17,8 +17,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from api_schemas import BudgetRequest
 from engine.data import DataDir
-from service.adapter import BudgetPlan, budget_response, simulation_key
+from service.adapter import BudgetPlan, budget_response, plan_budget, simulation_key
 from service.config import ServiceSettings
 from service.jobs import JobManager, JobRecord, JobStore, SimulationTask
 
@@ -135,6 +136,7 @@ class ServiceState:
         self._results = _LRU(settings.memory_results)
         self._budgets = _LRU(256)
         self._keys = _LRU(256)
+        self._plans = _LRU(1024)
         # data checksums are re-read after this long (a rebuilt product changes the key)
         self._key_ttl_s = 5.0 if inputs_loader is None else float("inf")
         self._figures: ProcessPoolExecutor | None = None
@@ -155,6 +157,15 @@ class ServiceState:
         self.jobs.close("the service shut down while this job ran; POST the budget again to recompute it")
 
     # -- simulations -------------------------------------------------------------------------
+    def plan(self, request: BudgetRequest) -> BudgetPlan:
+        """:func:`~service.adapter.plan_budget` memoised on the request's canonical JSON."""
+        canon = request.model_dump_json()
+        hit = self._plans.get(canon)
+        if hit is None:
+            hit = plan_budget(request, self.limits)
+            self._plans.put(canon, hit)
+        return hit  # type: ignore[no-any-return]
+
     def known_key(self, plan: BudgetPlan) -> str | None:
         """The memoised key of the plan's simulation, or ``None`` (no I/O: the fast path)."""
         hit = self._keys.get(plan.config)

@@ -2,6 +2,7 @@
 
 from service.routers import budgets, health, jobs, presets, simulations
 
-ROUTERS = (health.router, presets.router, budgets.router, jobs.router, simulations.router)
+#: budgets first: the hot path (cached POST /v1/budgets) matches on the first route tried
+ROUTERS = (budgets.router, jobs.router, simulations.router, presets.router, health.router)
 
 __all__ = ["ROUTERS"]

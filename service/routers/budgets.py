@@ -7,7 +7,6 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
 from api_schemas import BudgetRequest, BudgetResponse, JobOut
-from service.adapter import plan_budget
 from service.deps import StateDep
 from service.problems import ApiProblem
 from service.routers._common import problem_responses
@@ -27,7 +26,7 @@ router = APIRouter(prefix="/v1", tags=["budgets"])
 )
 async def create_budget(body: BudgetRequest, svc: StateDep) -> Response:
     """Budget per range and method; 200 when the simulation is cached, else 202 with a job to follow."""
-    plan = plan_budget(body, svc.limits)
+    plan = svc.plan(body)
     key = svc.known_key(plan) or await run_in_threadpool(svc.simulation_key, plan)
     cached = svc.cached_budget_bytes(key, plan)
     if cached is None:

@@ -1,0 +1,157 @@
+"""Cached budget queries against a real server: p50/p99 latency and requests/s over loopback.
+
+Starts ``telluric-rv serve --analytic-inputs`` in its own process (or uses ``--url``),
+computes one small budget through a job, then, from this second process, times cached
+``POST /v1/budgets`` answers with httpx: sequential requests for the latency
+distribution, then ``--concurrency`` keep-alive connections for the throughput.
+
+    .venv/bin/python bench/bench_service.py [--requests 3000] [--concurrency 8] [--url URL]
+
+Goal (issue 6): p50 < 5 ms and >= 1000 requests/s on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+REPO = Path(__file__).resolve().parents[1]
+BODY: dict[str, Any] = {
+    "resolving_power": 30_000,
+    "nights": {"n_nights": 20},
+    "coverage": {"min_nm": 1000.0, "max_nm": 1060.0, "n_orders": 3},
+    "ranges": [{"min_nm": 1000.0, "max_nm": 1060.0, "name": "all"}, {"min_nm": 1000.0, "max_nm": 1025.0}],
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start_server(data: Path) -> tuple[subprocess.Popen[bytes], str]:
+    port = _free_port()
+    env = {**os.environ, "TELLURIC_RV_DATA": str(data)}
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "serve",
+            "--analytic-inputs",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                return proc, url
+        except httpx.TransportError:
+            time.sleep(0.1)
+    proc.kill()
+    raise SystemExit("server did not start")
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _latencies(url: str, n: int) -> list[float]:
+    out = []
+    with httpx.Client(base_url=url) as c:
+        for _ in range(n):
+            t0 = time.perf_counter()
+            r = c.post("/v1/budgets", json=BODY)
+            out.append(time.perf_counter() - t0)
+            assert r.status_code == 200, r.text
+    return out
+
+
+async def _throughput(url: str, n: int, concurrency: int) -> float:
+    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
+    async with httpx.AsyncClient(base_url=url, limits=limits) as c:
+        left = n
+
+        async def worker() -> None:
+            nonlocal left
+            while left > 0:
+                left -= 1
+                r = await c.post("/v1/budgets", json=BODY)
+                assert r.status_code == 200
+
+        t0 = time.perf_counter()
+        await asyncio.gather(*(worker() for _ in range(concurrency)))
+        return n / (time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--url", help="benchmark a running server (it must accept the analytic BODY)")
+    p.add_argument("--requests", type=int, default=3000)
+    p.add_argument("--concurrency", type=int, default=8)
+    args = p.parse_args(argv)
+    sys.path.insert(0, str(REPO))
+    from client import TelluricRVClient
+
+    with tempfile.TemporaryDirectory() as tmp:
+        proc, url = (None, args.url) if args.url else _start_server(Path(tmp) / "data")
+        try:
+            t0 = time.perf_counter()
+            with TelluricRVClient(url) as c:
+                c.budget(BODY, timeout=600)
+            first = time.perf_counter() - t0
+            _latencies(url, 200)  # warm-up
+            cpu0, me0 = (_cpu_s(proc.pid) if proc else 0.0), time.process_time()
+            lat = sorted(_latencies(url, args.requests))
+            server_cpu = (_cpu_s(proc.pid) - cpu0) / args.requests if proc else float("nan")
+            client_cpu = (time.process_time() - me0) / args.requests
+            rps = asyncio.run(_throughput(url, args.requests, args.concurrency))
+        finally:
+            if proc is not None:
+                proc.terminate()
+                proc.wait(30)
+    p50 = statistics.median(lat) * 1e3
+    p99 = lat[int(0.99 * (len(lat) - 1))] * 1e3
+    print(f"first budget (job, worker process): {first:.2f} s")
+    print(
+        f"cached POST /v1/budgets, {args.requests} sequential: p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
+        f"{1 / statistics.mean(lat):.0f} req/s"
+    )
+    print(f"cached POST /v1/budgets, {args.concurrency} connections: {rps:.0f} req/s")
+    print(
+        f"CPU per cached request: server {server_cpu * 1e3:.3f} ms (one core saturates at "
+        f"{1 / server_cpu:.0f} req/s), client {client_cpu * 1e3:.3f} ms"
+    )
+    print(
+        f"load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall figures suffer above 2)"
+    )
+    ok = p50 < 5.0 and rps >= 1000
+    print(f"goal p50 < 5 ms and >= 1000 req/s: {'met' if ok else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
