@@ -21,6 +21,7 @@ import multiprocessing
 import sqlite3
 import threading
 import time
+import traceback
 import uuid
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -34,6 +35,7 @@ from typing import Any
 __all__ = [
     "LIVE_STATES",
     "JobCancelled",
+    "JobFailure",
     "JobManager",
     "JobRecord",
     "JobStore",
@@ -68,6 +70,23 @@ def _now() -> str:
 
 class JobCancelled(Exception):
     """Raised inside a worker when no live job wants its computation any more."""
+
+
+class JobFailure(Exception):
+    """A computation's failure, in a form that crosses the process boundary.
+
+    Engine exceptions with keyword-carrying constructors do not survive pickling (the
+    pool would report a dead worker instead), so the worker re-raises every failure
+    as ``JobFailure(kind, message, extra)``: ``kind`` is ``"data-missing"`` (with the
+    ``product``), ``"invalid"`` (the engine rejected the configuration) or
+    ``"internal"`` (with the worker's ``traceback``, for the log only).
+    """
+
+    def __init__(self, kind: str, message: str, extra: Mapping[str, Any] | None = None) -> None:
+        super().__init__(kind, message, dict(extra or {}))
+        self.kind = kind
+        self.message = message
+        self.extra = dict(extra or {})
 
 
 @dataclass(frozen=True)
@@ -239,7 +258,24 @@ def compute_simulation(task: SimulationTask) -> str:
     ------
     JobCancelled
         At a progress report once no live job wants this simulation.
+    JobFailure
+        Any other failure (picklable; see :class:`JobFailure`).
     """
+    from engine.data import ProductError
+
+    try:
+        return _compute(task)
+    except JobCancelled:
+        raise
+    except ProductError as exc:
+        raise JobFailure("data-missing", str(exc), {"product": exc.product_id}) from None
+    except ValueError as exc:  # ConfigError, InputsError: the engine rejects this configuration
+        raise JobFailure("invalid", str(exc), {"traceback": traceback.format_exc()}) from None
+    except Exception as exc:
+        raise JobFailure("internal", repr(exc), {"traceback": traceback.format_exc()}) from None
+
+
+def _compute(task: SimulationTask) -> str:
     from engine.data import DataDir
     from engine.sim import ResultCache, simulate
 

@@ -165,8 +165,13 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
             # undecodable bytes (e.g. not UTF-8): the same 422 as malformed JSON
-            problem = ApiProblem(422, "validation", "Invalid request", "1 invalid field(s): body",
-                                 errors=[{"field": "body", "message": "malformed body: not UTF-8 JSON"}])
+            problem = ApiProblem(
+                422,
+                "validation",
+                "Invalid request",
+                "1 invalid field(s): body",
+                errors=[{"field": "body", "message": "malformed body: not UTF-8 JSON"}],
+            )
             return problem_response(problem, request.url.path)
         titles = {
             404: "Not found",
@@ -220,7 +225,40 @@ def problem_for_exception(exc: BaseException) -> dict[str, Any]:
     from concurrent.futures.process import BrokenProcessPool
 
     from engine.data import ProductError
+    from service.jobs import JobFailure
 
+    if isinstance(exc, JobFailure):
+        if exc.kind == "data-missing":
+            return ApiProblem(
+                503,
+                "data-missing",
+                "Data products missing",
+                f"{exc.message}; run `telluric-rv data build` on the server",
+                product=exc.extra.get("product"),
+            ).body(None)
+        incident = uuid.uuid4().hex[:12]
+        log.error(
+            "simulation failed (%s), incident %s: %s\n%s",
+            exc.kind,
+            incident,
+            exc.message,
+            exc.extra.get("traceback", ""),
+        )
+        if exc.kind == "invalid":
+            return ApiProblem(
+                422,
+                "simulation-rejected",
+                "Simulation rejected",
+                f"the engine rejected this configuration: {exc.message.splitlines()[0][:300]}",
+                incident=incident,
+            ).body(None)
+        return ApiProblem(
+            500,
+            "simulation-failed",
+            "Simulation failed",
+            f"the simulation failed; quote incident {incident} to the operators",
+            incident=incident,
+        ).body(None)
     if isinstance(exc, ProductError):
         return ApiProblem(
             503,

@@ -54,7 +54,10 @@ class _LRU:
 
 
 class Readiness:
-    """Whether the data products a default simulation needs are built (re-checked every few s)."""
+    """Whether the data products a default simulation needs are built (re-checked every few s).
+
+    With an injected inputs loader the service needs no products and is always ready.
+    """
 
     def __init__(self, data: DataDir, *, supplied_inputs: bool, recheck_s: float = 5.0) -> None:
         self._data = data
@@ -65,11 +68,21 @@ class Readiness:
         self._checksums: dict[str, str] = {}
         self._lock = threading.Lock()
 
+    @staticmethod
+    def required_products() -> list[Any]:
+        """The products a default simulation reads (the engine's rule), else every product."""
+        from engine.data import all_products
+        from engine.sim import SimulationConfig
+        from engine.sim import inputs as sim_inputs
+
+        relevant = getattr(sim_inputs, "_relevant_products", None)
+        return list(relevant(SimulationConfig())) if relevant is not None else all_products()
+
     def _check(self) -> None:
-        from engine.data import all_products, product_status
+        from engine.data import product_status
 
         missing, sums = [], {}
-        for product in all_products():
+        for product in self.required_products():
             st = product_status(product, self._data)
             if st["state"] != "built":
                 missing.append(f"{product.id} ({st['state']})")
