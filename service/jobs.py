@@ -375,7 +375,8 @@ class JobManager:
             exc = None if future.cancelled() else future.exception()
             if future.cancelled() or isinstance(exc, JobCancelled):
                 if self.store.live_count(sim_key):  # a new job attached after the worker gave up
-                    self._start(task)
+                    # resubmit from a fresh thread, not from the pool's own callback thread
+                    threading.Thread(target=self._restart, args=(task,), daemon=True).start()
                 return
             if exc is None:
                 self.store.finish(sim_key, "done", message="simulation ready")
@@ -386,6 +387,12 @@ class JobManager:
             self.store.finish(
                 sim_key, "failed", problem=problem, message=str(problem.get("detail", ""))[:500]
             )
+
+    def _restart(self, task: SimulationTask) -> None:
+        with self._lock:
+            wanted = self.store.live_count(task.sim_key) > 0
+            if wanted and not self._closed and task.sim_key not in self._inflight:
+                self._start(task)
 
     def cancel(self, job_id: str) -> JobRecord | None:
         """Cancel one job; the computation stops when no other live job shares it."""
