@@ -273,7 +273,7 @@ def _control_sentence(ctrl: Mapping[str, Any]) -> str:
                     "numbers must not be trusted")
     return (f"Control: the forward model with perfect knowledge of the telluric templates "
             f"(`{CONTROL_METHOD}`) returns the injected RV with at most {_fmt(ctrl['max_rms_m_s'])} m/s RMS "
-            f"and {_fmt(ctrl['max_p95_range_m_s'])} m/s 95% range over every range and both stars "
+            f"and {_fmt(ctrl['max_p95_range_m_s'])} m/s 95% range over every range and star of this study "
             f"(requirement: well under {CONTROL_TOLERANCE_M_S * 1e3:g} mm/s): {verdict}.")
 
 

@@ -242,6 +242,17 @@ def test_report_opens_in_headless_chromium_and_every_image_loads(study, tmp_path
 # ----------------------------------------------------------------------------- real products
 
 
+def _cached_fiducial(star: str):
+    data = DataDir(default_data_root())
+    cfg = R.study_config(star)
+    if R.missing_products(data, [cfg]):
+        pytest.skip(f"real data products for {star} not built (telluric-rv data build)")
+    res = ResultCache(data.cache).get(cfg.key(data_checksums(cfg, data)))
+    if res is None:
+        pytest.skip(f"fiducial {star} study not cached for the current products (run telluric-rv reproduce)")
+    return res
+
+
 @pytest.mark.parametrize("star", ["M2V", "G2V"])
 def test_real_study_expectations(star: str) -> None:
     """NIR arm worse than visible without correction; J and K among the worst bands.
@@ -249,13 +260,7 @@ def test_real_study_expectations(star: str) -> None:
     Needs real tellurics: runs on the cached fiducial study of the user's data
     directory (``telluric-rv reproduce`` puts it there), skips otherwise.
     """
-    data = DataDir(default_data_root())
-    cfg = R.study_config(star)
-    if R.missing_products(data, [cfg]):
-        pytest.skip(f"real data products for {star} not built (telluric-rv data build)")
-    res = ResultCache(data.cache).get(cfg.key(data_checksums(cfg, data)))
-    if res is None:
-        pytest.skip("fiducial study not cached yet (run telluric-rv reproduce)")
+    res = _cached_fiducial(star)
     secs = R.section_budgets(res)
     nir = secs["instruments"]["EFE_NIR"].methods["ccf_no_correction"].rms_m_s
     vis = secs["instruments"]["EFE_VIS"].methods["ccf_no_correction"].rms_m_s
@@ -265,4 +270,14 @@ def test_real_study_expectations(star: str) -> None:
     assert {"J", "K"} <= set(worst), f"worst bands {worst}: {bands}"
     for k, b in secs["bands"].items():
         assert b.methods["ccf_division"].rms_m_s < b.methods["ccf_no_correction"].rms_m_s, k
-    assert np.nanmax(res.rms_m_s("forward_model")) < 1e-3
+
+
+@pytest.mark.parametrize("star", ["M2V", "G2V"])
+def test_real_study_control_is_at_the_numerical_floor(star: str) -> None:
+    """METHOD.md: the perfect forward model returns the injected RV well under 1 mm/s, every order."""
+    res = _cached_fiducial(star)
+    rms = res.rms_m_s("forward_model")
+    bad = np.flatnonzero(~(rms < 1e-3))
+    detail = ", ".join(f"order {k} ({res.order_center_nm[k]:.0f} nm): {rms[k]:.3g} m/s" for k in bad)
+    fm_warnings = [w for w in res.warnings if w.startswith("forward_model:")]
+    assert bad.size == 0, f"control above 1 mm/s in {bad.size} orders: {detail}; engine: {fm_warnings}"
