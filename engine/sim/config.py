@@ -127,7 +127,8 @@ class SimulationConfig:
     include_tellurics : bool
         False turns the atmosphere off (control runs).
     fm_max_iter : int
-        Gauss-Newton iterations of the forward model (stops earlier on convergence).
+        Gauss-Newton iterations of the forward model at most; nights stop on
+        convergence (typically 2-4), so the cap only costs on hard, saturated orders.
     ccf_window_km_s : float
         Half-width of the velocity search window around the barycentric shift.
     rms_about : str
@@ -161,7 +162,7 @@ class SimulationConfig:
     photon_telluric_weighting: str = "none"
     photon_noise_snr: float = 0.0
     include_tellurics: bool = True
-    fm_max_iter: int = 8
+    fm_max_iter: int = 30
     ccf_window_km_s: float = 3.0
     rms_about: str = "mean"
     species: tuple[str, ...] = field(default=("h2o", "ch4", "co2", "n2o", "o2", "o3"))
@@ -200,7 +201,7 @@ class SimulationConfig:
         need(self.photon_telluric_weighting in TELLURIC_WEIGHTINGS, "photon_telluric_weighting",
              f"choose one of {list(TELLURIC_WEIGHTINGS)}")
         need(self.photon_noise_snr >= 0.0, "photon_noise_snr", "must be >= 0 (0 = noiseless)")
-        need(1 <= self.fm_max_iter <= 50, "fm_max_iter", "must be in [1, 50]")
+        need(1 <= self.fm_max_iter <= 100, "fm_max_iter", "must be in [1, 100]")
         need(0.3 <= self.ccf_window_km_s <= 50.0, "ccf_window_km_s", "must be in [0.3, 50] km/s")
         need(self.rms_about in RMS_ABOUT, "rms_about", f"choose one of {list(RMS_ABOUT)}")
         need(len(self.species) > 0, "species", "name at least one species")

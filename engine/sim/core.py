@@ -60,7 +60,8 @@ _ROOT_ITER = 60  # Illinois iterations at most (typically ~10 to 1e-13 samples)
 _GN_TOL_V_M_S = 1e-4  # Gauss-Newton stops when |dv| < 0.1 mm/s (error ~ next step ~ 1e-6 m/s) ...
 _GN_TOL_ALPHA = 1e-5  # ... and every |d alpha| < 1e-5
 _CHORD_DELTA = 0.1  # samples: Jacobian frozen (chord method) after a full step smaller than this ...
-_CHORD_ALPHA = 0.02  # ... and than this in every optical-depth scale
+_CHORD_TAU = 0.05  # ... that changed no optical depth by more than this
+_MAX_STEP = 2.0  # samples: largest velocity step of one Gauss-Newton iteration (0.6 km/s)
 _MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
 
 
@@ -346,6 +347,9 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
     bad = np.zeros(nn, dtype=bool)
     jac_all = np.zeros((nn, 1 + nf, lsf.n_pix))
     normal = np.zeros((nn, 1 + nf, 1 + nf))
+    taumax = tau_fit.max(axis=2) if nf else np.zeros((nn, 0))  # largest a_s tau_s per night
+    prev_cost = np.full(nn, np.inf)
+    prev_step = np.zeros((nn, 1 + nf))
     settled = False
     for it in range(max_iter + 1):
         idx = np.flatnonzero(active)
@@ -391,21 +395,36 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
             a = np.matmul(jac, jac.transpose(0, 2, 1))
             jac_all[idx] = jac
             normal[idx] = a
-        b = np.matmul(jac, r[:, :, None])[..., 0]
-        step = _solve_scaled(a, b)
-        step[:, 0] = np.clip(step[:, 0], -1.0, 1.0)  # at most one sample per iteration
-        theta[idx] += step
-        ok = shifter.valid(theta[idx, 0])
+        cost = np.einsum("nj,nj->n", r, r)
+        # backtracking: a step that raised the residual is halved (and re-evaluated);
+        # a chord step that did so also unfreezes the Jacobian
+        worse = cost > prev_cost[idx] * (1.0 + 1e-12) + 1e-300
+        if np.any(worse):
+            w_idx = idx[worse]
+            prev_step[w_idx] *= 0.5
+            theta[w_idx] -= prev_step[w_idx]
+            if chord:
+                settled = False
+        keep = ~worse
+        b = np.matmul(jac[keep], r[keep, :, None])[..., 0]
+        step = _solve_scaled(a[keep], b)
+        step[:, 0] = np.clip(step[:, 0], -_MAX_STEP, _MAX_STEP)
+        k_idx = idx[keep]
+        theta[k_idx] += step
+        prev_step[k_idx] = step
+        prev_cost[k_idx] = cost[keep]
+        ok = shifter.valid(theta[k_idx, 0])
         if not np.all(ok):
-            bad[idx[~ok]] = True
-            active[idx[~ok]] = False
-            theta[idx[~ok], 0] = delta0[idx[~ok]]
+            bad[k_idx[~ok]] = True
+            active[k_idx[~ok]] = False
+            theta[k_idx[~ok], 0] = delta0[k_idx[~ok]]
         done = (np.abs(step[:, 0]) < tol_delta) & np.all(np.abs(step[:, 1:]) < _GN_TOL_ALPHA, axis=1)
-        active[idx[done]] = False
-        # after a small full step the Jacobian changes by < ~2% (line widths are >= 10
-        # samples): freeze it (chord method), convergence stays fast and steps get cheap
-        if not settled and np.max(np.abs(step[:, 0])) < _CHORD_DELTA and (
-                nf == 0 or np.max(np.abs(step[:, 1:])) < _CHORD_ALPHA):
+        active[k_idx[done]] = False
+        # freeze the Jacobian (chord method) once a full step moved every line by much less
+        # than its width (< 0.1 sample) and changed every optical depth by < 0.05: it then
+        # changes by ~1%, convergence stays fast and further steps are cheap
+        if not settled and not chord and step.size and np.max(np.abs(step[:, 0])) < _CHORD_DELTA and (
+                nf == 0 or np.max(np.abs(step[:, 1:]) * taumax[k_idx]) < _CHORD_TAU):
             settled = True
     stats.out_of_window += int(bad.sum())
     return np.where(bad, np.nan, theta[:, 0]), resid
