@@ -82,6 +82,7 @@ def fit_continuum(
     tolerance: float = 2e-3,
     iterations: int = 6,
     breaks_nm: tuple[float, ...] = (364.7, 820.6, 1458.8),
+    envelope_quantile: float = 0.9,
 ) -> ContinuumFit:
     """Continuum of an absolute (or relative) flux spectrum; see the module notes.
 
@@ -105,6 +106,10 @@ def fit_continuum(
         Continuum discontinuities (vacuum nm: the Balmer, Paschen and Brackett series
         limits, 364.7, 820.6 and 1458.8 nm) across which sections are not blended; the
         power-law pass is run separately on each side.
+    envelope_quantile : float
+        After clipping, each section's power law is raised by this quantile of the
+        residuals of its kept envelope points (0.9: to the top of the envelope), since
+        in line-blanketed regions even the envelope maxima lie below the continuum.
 
     Raises
     ------
@@ -151,7 +156,7 @@ def fit_continuum(
         if env.sum() < 3:  # too short to fit: continue the neighbour's level (no correction)
             continue
         c_piece, r_piece, n_piece = _refine(x[out], xe[env], lq[env], section_ln_width, clip_sigma,
-                                            tolerance, iterations)
+                                            tolerance, iterations, envelope_quantile)
         corr[out] = c_piece
         refined += r_piece
         n_sections += n_piece
@@ -161,7 +166,7 @@ def fit_continuum(
 
 def _refine(
     x: NDArray[np.float64], xe: NDArray[np.float64], lq: NDArray[np.float64], section_ln_width: float,
-    clip_sigma: float, tolerance: float, iterations: int,
+    clip_sigma: float, tolerance: float, iterations: int, envelope_quantile: float,
 ) -> tuple[NDArray[np.float64], int, int]:
     """Blended per-section linear fits of log(envelope / blackbody) vs ln(lambda) (power laws)."""
     n_sec = max(1, round((x[-1] - x[0]) / section_ln_width))
@@ -186,6 +191,9 @@ def _refine(
                 break
             k = new
             coef = np.polyfit(xs[k] - c, ys[k], 1)
+        # lift the line to the upper envelope: in crowded regions the kept points still
+        # scatter below the continuum (no line-free windows), above it they never do
+        coef[-1] += max(0.0, float(np.quantile(ys[k] - np.polyval(coef, xs[k] - c), envelope_quantile)))
         if np.max(np.abs(np.expm1(np.polyval(coef, np.array([-h, h]))))) > tolerance:
             corr_num += w * np.polyval(coef, x - c)
             refined += 1

@@ -121,9 +121,11 @@ def build_star(ctx: BuildContext) -> dict[str, Any]:
     spec, true = synthesize_star(
         ctx.data, preset, float(p["min_nm"]), float(p["max_nm"]), workers=int(p.get("workers", 2)),
         settings=settings, normalisation=str(p.get("normalisation", "blackbody_powerlaw")),
-        continuum_options=(
-            {"breaks_nm": tuple(p["continuum_breaks_nm"])} if "continuum_breaks_nm" in p else None
-        ),
+        continuum_options={
+            **({"breaks_nm": tuple(p["continuum_breaks_nm"])} if "continuum_breaks_nm" in p else {}),
+            **({"envelope_quantile": float(p["continuum_envelope_quantile"])}
+               if "continuum_envelope_quantile" in p else {}),
+        },
         progress=ctx.report,
     )
     meta = {**spec.meta, "preset": dataclasses.asdict(preset)}
@@ -146,6 +148,7 @@ def star_product(star_id: str, **params: Any) -> Product:
         builder=build_star,
         params={"star": star_id, "min_nm": DEFAULT_MIN_NM, "max_nm": DEFAULT_MAX_NM, "workers": 2,
                 "normalisation": "blackbody_powerlaw", "continuum_breaks_nm": [364.7, 820.6, 1458.8],
+                "continuum_envelope_quantile": 0.9,
                 "synthesis": PRESET_SYNTHESIS.get(star_id, {}),
                 **params},
         description=(f"{preset.description}: SME/MARCS/linemake synthesis, Teff {preset.teff_k:g} K, "
