@@ -233,6 +233,31 @@ class Provenance(StrictModel):
 class BudgetResponse(StrictModel):
     """The budget object (INTERFACE.md); also what ``telluric-rv simulate --json`` prints."""
 
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "simulation_id": "3c9f0a6d2b1e4f5a6b7c8d9e",
+                    "provenance": {"engine_version": "0.1.0", "data": {"stars/M2V": "9f2c..."}},
+                    "ranges": [
+                        {
+                            "name": "J",
+                            "min_nm": 1100.0,
+                            "max_nm": 1300.0,
+                            "n_orders": 12,
+                            "photon_limited_m_s": 1.9,
+                            "methods": {
+                                "ccf_division": {"rms_m_s": 0.41, "p95_range_m_s": 1.6},
+                                "forward_model": {"rms_m_s": 0.0002, "p95_range_m_s": 0.0008},
+                            },
+                        }
+                    ],
+                    "warnings": [],
+                }
+            ]
+        }
+    )
+
     simulation_id: str
     provenance: Provenance
     ranges: list[RangeBudgetOut]

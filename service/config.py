@@ -68,5 +68,11 @@ class ServiceSettings:
     @classmethod
     def from_env(cls) -> ServiceSettings:
         """``TELLURIC_RV_DATA`` (see :mod:`service.settings`) and ``TELLURIC_RV_WORKERS``."""
-        workers = int(os.environ.get(ENV_WORKERS, "1") or 1)
+        raw = os.environ.get(ENV_WORKERS, "1") or "1"
+        try:
+            workers = int(raw)
+        except ValueError:
+            raise ValueError(
+                f"{ENV_WORKERS}={raw!r}: expected a positive integer (worker processes)"
+            ) from None
         return cls(data_root=default_data_root(), workers=max(1, workers))

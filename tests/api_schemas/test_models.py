@@ -118,6 +118,8 @@ def test_json_schema_forbids_extra_fields_and_carries_examples() -> None:
     for name in ("RangeSpec", "NightsModel", "Coverage"):
         assert schema["$defs"][name]["additionalProperties"] is False
     assert JobOut.model_json_schema()["examples"]
+    for example in BudgetResponse.model_json_schema()["examples"]:
+        assert BudgetResponse.model_validate(example).ranges[0].methods["forward_model"].rms_m_s < 1e-3
     assert Problem.model_validate(Problem.model_json_schema()["examples"][0]).status == 422
 
 
