@@ -34,7 +34,15 @@ class GridError(ValueError):
 
     def __init__(self, message: str, **values: float) -> None:
         super().__init__(message)
+        self.message = message
         self.values = values
+
+    def __reduce__(self) -> tuple[object, ...]:  # picklable across worker processes
+        return (_rebuild_grid_error, (self.message, self.values))
+
+
+def _rebuild_grid_error(message: str, values: dict[str, float]) -> GridError:
+    return GridError(message, **values)
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,9 @@ class FetchError(RuntimeError):
         self.source = source
         self.detail = detail
 
+    def __reduce__(self) -> tuple[type, tuple[Source, str]]:  # picklable across processes
+        return (type(self), (self.source, self.detail))
+
 
 class ChecksumError(RuntimeError):
     """An archive's sha256 differs from the registry's pin."""
@@ -63,6 +66,9 @@ class ChecksumError(RuntimeError):
         self.path = path
         self.expected = expected
         self.actual = actual
+
+    def __reduce__(self) -> tuple[type, tuple[Path, str, str]]:  # picklable across processes
+        return (type(self), (self.path, self.expected, self.actual))
 
 
 def _noop(fraction: float, message: str) -> None:

@@ -62,6 +62,10 @@ class ProductError(RuntimeError):
     def __init__(self, product_id: str, message: str) -> None:
         super().__init__(f"data product {product_id!r}: {message}")
         self.product_id = product_id
+        self.message = message
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # picklable across worker processes
+        return (type(self), (self.product_id, self.message))
 
 
 @dataclass(frozen=True)

@@ -87,3 +87,21 @@ def test_force_rebuilds(tmp_path: Path) -> None:
     p = dataclasses.replace(_product(), id="test/force")
     build_products([p], data)
     assert len(build_products([p], data, force=True)) == 1
+
+
+def test_errors_survive_pickling_across_worker_processes(tmp_path: Path) -> None:
+    import pickle
+
+    from engine.data import SOURCES, ChecksumError, FetchError
+    from engine.grid import GridError
+
+    errors = [
+        ProductError("stars/M2V", "is missing"),
+        ChecksumError(tmp_path / "a.whl", "0" * 64, "1" * 64),
+        FetchError(SOURCES["kpno_pwv"], "no route"),
+        GridError("outside", min_nm=1.0, max_nm=2.0),
+    ]
+    for err in errors:
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is type(err) and str(back) == str(err)
+    assert pickle.loads(pickle.dumps(errors[3])).values == {"min_nm": 1.0, "max_nm": 2.0}
