@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any
@@ -195,7 +194,6 @@ def run_simulation(
     engine.sim.inputs.InputsError
         The inputs do not cover the range plus the velocity margins.
     """
-    t0 = time.perf_counter()
     if workers < 1:
         raise ValueError(f"workers={workers}: must be >= 1")
     workers = min(workers, os.cpu_count() or 1, config.n_orders)
@@ -237,9 +235,7 @@ def run_simulation(
         "random_streams": dict(STREAMS),
         "frame": "detector fixed in the observatory frame; star shifted by rapidity(v_inj) + rapidity(BC)",
         "species": list(config.species),
-        "wall_s": round(time.perf_counter() - t0, 3),
-        "workers": workers,
-    }
+    }  # deterministic: execution details (workers, timings) stay out, so equal keys give equal results
     key = config.key(inputs.checksums)
     arrays: list[NDArray[Any]] = [lo, hi, center, ph[config.photon_telluric_weighting], *rv.values(),
                                   *extras.values()]

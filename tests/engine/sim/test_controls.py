@@ -108,3 +108,11 @@ def test_fit_problems_are_summarised_as_warnings() -> None:
     assert w.startswith("forward_model_mismatch: Gauss-Newton not converged after fm_max_iter=1")
     assert "in 2 orders (0, 1)" in w
     assert np.all(np.isfinite(res.rv_m_s["forward_model_mismatch"]))  # last iterate kept
+
+
+def test_results_are_reproducible_including_provenance() -> None:
+    cfg = SimulationConfig(**{**BASE, "n_nights": 6}, methods=("ccf_no_correction",))
+    inputs = analytic_inputs(cfg)
+    a, b = run_simulation(cfg, inputs), run_simulation(cfg, inputs, workers=2)
+    assert a.provenance == b.provenance and a.warnings == b.warnings
+    assert a.provenance["engine_version"] and a.provenance["data"] == dict(inputs.checksums)
