@@ -446,11 +446,13 @@ def information_content_figure(
             x = np.asarray(res.photon_sigma_snr1_m_s) / snr_photon
             ax.plot(x, _floor(res.rms_m_s(m)), markers[i % len(markers)], ms=3.5, alpha=0.6,
                     color=f"C{i}", label=label)
-        lim = np.array(ax.get_xlim())
+        xs = np.concatenate([np.asarray(r.photon_sigma_snr1_m_s) / snr_photon for r in results.values()])
+        xs = xs[np.isfinite(xs) & (xs > 0)]
+        lim = np.array([xs.min() / 1.3, xs.max() * 1.3]) if xs.size else np.array([1e-2, 1e2])
         ax.plot(lim, lim, "k:", lw=1, label="telluric error = photon limit")
-        ax.set_xlim(*lim)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.set_xlim(*lim)
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(f"photon-limited RV precision at SNR={snr_photon:g}/pixel (m/s)\n"
                       "(smaller = more stellar RV information)")

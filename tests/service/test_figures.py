@@ -215,6 +215,18 @@ def test_information_content_figure_compares_two_stars() -> None:
     np.testing.assert_allclose(gl.get_xdata(), g.photon_sigma_snr1_m_s / 100.0)
     np.testing.assert_allclose(gl.get_ydata(), np.maximum(g.rms_m_s("ccf_no_correction"), F.LOG_FLOOR_M_S))
     _assert_labelled(fig)
+    lo, hi = ax.get_xlim()
+    assert 0 < lo <= g.photon_sigma_snr1_m_s.min() / 100.0 and hi >= g.photon_sigma_snr1_m_s.max() / 100.0
+
+
+def test_information_content_axis_spans_spread_data() -> None:
+    m = toy_result(star="M2V")
+    sigma = np.geomspace(200.0, 7000.0, m.n_orders)
+    spread = SimulationResult(**{**m.__dict__, "photon_sigma_snr1_m_s": sigma})
+    ax = F.information_content_figure({"M2V": spread, "G2V": toy_result(star="G2V")}).axes[0]
+    lo, hi = ax.get_xlim()
+    assert ax.get_xscale() == "log"
+    assert 0 < lo < 2.0 and hi > 70.0
 
 
 def test_rendering_never_touches_pyplot() -> None:
