@@ -782,7 +782,8 @@ def _write_figures(folder: Path, results: Mapping[str, Any], options: StudyOptio
         panels = _figure1_panels(spectra, telluric)
         if not panels:
             raise F.FigureError("fig1_spectra", "no native spectra available")
-        return F.spectra_figure(panels)
+        ylabels = ["normalised flux"] * len(spectra) + ["transmission"] * (telluric is not None)
+        return F.spectra_figure(panels, ylabels=ylabels)
 
     jobs.append(("fig1_spectra", results, fig1))
     for star, res in results.items():
