@@ -72,9 +72,15 @@ def cmd_status(args: argparse.Namespace) -> int:
         print(f"  {s['id']:<20} {s['state']:<11} {s['distribution']:<24} sha256:{s['sha256'][:12]}  "
               f"{s['size_bytes'] / 1e6:6.1f} MB")
     print("products:")
+    notes: dict[str, list[str]] = {}
     for p in doc["products"]:
         sha = (p.get("sha256") or "")[:12]
-        print(f"  {p['id']:<32} {p['state']:<8} {sha}")
+        mark = ""
         if p.get("limitations"):
-            print(f"      limitation: {p['limitations']}")
+            ids = notes.setdefault(p["limitations"], [])
+            ids.append(p["id"])
+            mark = f"[{list(notes).index(p['limitations']) + 1}]"
+        print(f"  {p['id']:<32} {p['state']:<8} {sha:<12} {mark}")
+    for i, (text, ids) in enumerate(notes.items(), start=1):
+        print(f"limitation [{i}] ({len(ids)} product(s)): {text}")
     return 0

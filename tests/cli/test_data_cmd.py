@@ -45,3 +45,20 @@ def test_unknown_group_is_a_usage_error(tmp_path: Path) -> None:
 @pytest.mark.parametrize("args", [("--version",), ("data", "--help")])
 def test_help_and_version(tmp_path: Path, args: tuple[str, ...]) -> None:
     assert _cli(*args, data=tmp_path).returncode == 0
+
+
+def test_progress_is_plain_lines_when_not_a_terminal() -> None:
+    import io
+
+    from service.cli.progress import ProgressBars
+
+    out = io.StringIO()
+    bars = ProgressBars(stream=out)
+    for i in range(101):
+        bars("tellurics/kitt_peak/01", i / 100, f"step {i}")
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 11  # one per tenth, the last at 100 %
+    assert lines[0].startswith("tellurics/kitt_peak/01:   0%") and lines[-1].endswith("100% step 100")
+    quiet = io.StringIO()
+    ProgressBars(stream=quiet, disable=True)("x", 1.0, "done")
+    assert quiet.getvalue() == ""
