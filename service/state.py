@@ -70,13 +70,11 @@ class Readiness:
 
     @staticmethod
     def required_products() -> list[Any]:
-        """The products a default simulation reads (the engine's rule), else every product."""
-        from engine.data import all_products
+        """The products a default simulation reads (the engine's rule)."""
         from engine.sim import SimulationConfig
-        from engine.sim import inputs as sim_inputs
+        from engine.sim.inputs import required_products
 
-        relevant = getattr(sim_inputs, "_relevant_products", None)
-        return list(relevant(SimulationConfig())) if relevant is not None else all_products()
+        return required_products(SimulationConfig())
 
     def _check(self) -> None:
         from engine.data import product_status

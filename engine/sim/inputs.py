@@ -37,6 +37,7 @@ __all__ = [
     "input_margin_km_s",
     "inputs_from_spectra",
     "load_inputs",
+    "required_products",
 ]
 
 SPECIES: tuple[str, ...] = ("h2o", "ch4", "co2", "n2o", "o2", "o3")
@@ -394,15 +395,13 @@ def inputs_from_spectra(
 # --------------------------------------------------------------------------- products
 
 
-def _relevant_products(config: Any) -> list[Any]:
+def required_products(config: Any) -> list[Any]:
+    """The data products a configuration reads: the site climatology and every
+    telluric/star product of its star, true site and mismatch site."""
     from engine.data.products import all_products
 
     tokens = {config.site, config.mismatch_site, config.star}
-    out = []
-    for p in all_products():
-        if p.group == "sites" or any(t in p.id for t in tokens):
-            out.append(p)
-    return out
+    return [p for p in all_products() if p.group == "sites" or set(p.id.split("/")) & tokens]
 
 
 def data_checksums(config: Any, data: Any) -> dict[str, str]:
@@ -415,7 +414,7 @@ def data_checksums(config: Any, data: Any) -> dict[str, str]:
     from engine.data.products import product_status
 
     out: dict[str, str] = {}
-    for p in _relevant_products(config):
+    for p in required_products(config):
         st = product_status(p, data)
         if st.get("state") == "built" and st.get("sha256"):
             out[p.id] = str(st["sha256"])
