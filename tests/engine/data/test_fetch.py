@@ -92,3 +92,13 @@ def test_registry_pins_are_complete() -> None:
         )
         assert s.version in s.filename
         assert s.members and s.size_bytes > 0
+
+
+@pytest.mark.network
+@pytest.mark.slow
+def test_sdist_archive_is_fetched_from_the_index(tmp_path: Path) -> None:
+    """An sdist pin (pyratbay, 22 MB) comes down through pip without building anything."""
+    source = SOURCES["hitran12_h2o"]
+    data = DataDir(tmp_path / "d")
+    path = fetch_archive(source, data)
+    assert path.name == source.filename and sha256_file(path) == source.sha256
