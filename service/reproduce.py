@@ -635,11 +635,11 @@ def run_study(
     out : Path
         Output folder (created).
     data : DataDir
-        The data directory (products are read from it; its ``cache/`` is the default
+        The data directory (products are read from it; its ``cache/simulations/`` is the default
         result cache).
     options : StudyOptions
     cache : ResultCache, optional
-        Default ``ResultCache(data.cache)``.
+        Default ``ResultCache(data.simulations)``, the cache the CLI and the service share.
     progress : callable, optional
         ``progress(stage, fraction, message)``; engine stages are prefixed by the star.
     inputs : mapping star -> SimulationInputs, optional
@@ -657,7 +657,7 @@ def run_study(
     configs = {star: study_config(star, options) for star in options.stars}
     if inputs is None and (missing := missing_products(data, list(configs.values()))):
         raise MissingDataError(missing)
-    cache = cache if cache is not None else ResultCache(data.cache)
+    cache = cache if cache is not None else ResultCache(data.simulations)
     report = progress or (lambda stage, fraction, message: None)
     results: dict[str, Any] = {}
     cached: dict[str, bool] = {}

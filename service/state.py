@@ -132,7 +132,7 @@ class ServiceState:
         self.limits = settings.limits
         self.data = DataDir(Path(settings.data_root))
         self.inputs_loader = inputs_loader
-        self.cache_root = self.data.cache / "simulations"
+        self.cache_root = self.data.simulations
         self.cache = ResultCache(self.cache_root)
         self.store = JobStore(settings.job_db_path)
         failed = self.store.fail_interrupted(

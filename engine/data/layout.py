@@ -3,7 +3,8 @@
 ``<root>/downloads/``  pinned archives exactly as fetched (sha256-verified);
 ``<root>/raw/<source_id>/``  the extracted members of each archive;
 ``<root>/products/``  the engine's built data products, each with a JSON sidecar;
-``<root>/cache/``  content-addressed simulation results.
+``<root>/cache/simulations/``  content-addressed simulation results (one cache
+shared by the CLI, the HTTP service and the study); ``<root>/cache/figures/`` rendered figures.
 
 The engine takes the root as an argument; resolving it from ``TELLURIC_RV_DATA``
 is the application's job (:mod:`service.settings`).
@@ -37,6 +38,11 @@ class DataDir:
     @property
     def cache(self) -> Path:
         return self.root / "cache"
+
+    @property
+    def simulations(self) -> Path:
+        """The one content-addressed simulation result cache (CLI, service, study)."""
+        return self.cache / "simulations"
 
     def raw(self, source_id: str) -> Path:
         """Folder holding the extracted members of one source."""

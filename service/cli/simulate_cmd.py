@@ -137,7 +137,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             from service.analytic import AnalyticInputsLoader
 
             inputs = AnalyticInputsLoader()(plan.config, data)
-        cache = ResultCache(data.cache / "simulations")
+        cache = ResultCache(data.simulations)
         result = simulate(plan.config, data, cache=cache, progress=bars, inputs=inputs)
     except ProductError as exc:
         bars.close()

@@ -247,7 +247,7 @@ def _cached_fiducial(star: str):
     cfg = R.study_config(star)
     if R.missing_products(data, [cfg]):
         pytest.skip(f"real data products for {star} not built (telluric-rv data build)")
-    res = ResultCache(data.cache).get(cfg.key(data_checksums(cfg, data)))
+    res = ResultCache(data.simulations).get(cfg.key(data_checksums(cfg, data)))
     if res is None:
         pytest.skip(f"fiducial {star} study not cached for the current products (run telluric-rv reproduce)")
     return res
