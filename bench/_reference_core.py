@@ -335,8 +335,14 @@ class _FMStats:
 
 def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: FloatArray, coeff: FloatArray,
                    month: NDArray[np.int64], fit: NDArray[np.bool_], delta0: FloatArray, max_iter: int,
-                   tol_delta: float, stats: _FMStats) -> tuple[FloatArray, FloatArray]:
+                   tol_delta: float, stats: _FMStats,
+                   converged: bool = False) -> tuple[FloatArray, FloatArray]:
     """Gauss-Newton fit of (delta, alpha_fit) for a chunk of nights.
+
+    ``converged``: the least-squares optimum itself, the oracle of the engine's fit: a new
+    Jacobian at every step (no chord steps, so the fixed point is ``J^T r = 0`` with the
+    exact ``J``), steps down to ``|dv| < 1e-9 m/s`` and ``|d alpha| < 1e-11``, up to 300
+    iterations.
 
     Returns the fitted shifts (NaN where the fit left the search window) and the
     flux residuals ``obs - model`` at the solution.
@@ -362,6 +368,9 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
     prev_cost = np.full(nn, np.inf)
     prev_step = np.zeros((nn, 1 + nf))
     settled = False
+    tol_alpha = _GN_TOL_ALPHA
+    if converged:
+        tol_delta, tol_alpha, max_iter = tol_delta * 1e-5, 1e-11, 300
     for it in range(max_iter + 1):
         idx = np.flatnonzero(active)
         if idx.size == 0:
@@ -429,8 +438,10 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: Floa
             bad[k_idx[~ok]] = True
             active[k_idx[~ok]] = False
             theta[k_idx[~ok], 0] = delta0[k_idx[~ok]]
-        done = (np.abs(step[:, 0]) < tol_delta) & np.all(np.abs(step[:, 1:]) < _GN_TOL_ALPHA, axis=1)
+        done = (np.abs(step[:, 0]) < tol_delta) & np.all(np.abs(step[:, 1:]) < tol_alpha, axis=1)
         active[k_idx[done]] = False
+        if converged:
+            continue
         # freeze the Jacobian (chord method) once a full step moved every line by much less
         # than its width (< 0.1 sample) and changed every optical depth by < 0.05: it then
         # changes by ~1%, convergence stays fast and further steps are cheap
@@ -472,8 +483,11 @@ def _species_depth(lsf: BandedLSF, tau: FloatArray, coeff: FloatArray,
 _CCF_NAMES = ("ccf_no_correction", "ccf_division", "ccf_division_mismatch")
 
 
-def run_order(task: OrderTask, *, chunk: int = 32) -> OrderResult:
+def run_order(task: OrderTask, *, chunk: int = 32, converged: bool = False) -> OrderResult:
     """All requested methods for one order over all nights (the unit of work).
+
+    ``converged=True`` fits the forward models to the least-squares optimum (the
+    oracle of the engine's converged fit, see ``_forward_model``).
 
     Nights are processed in chunks of ``chunk`` so the native-resolution arrays of a
     chunk stay in cache (an execution detail: results do not depend on it).  BLAS
@@ -484,12 +498,12 @@ def run_order(task: OrderTask, *, chunk: int = 32) -> OrderResult:
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # optional: without it BLAS keeps its own threading
-        return _run_order(task, chunk)
+        return _run_order(task, chunk, converged)
     with threadpool_limits(limits=1, user_api="blas"):
-        return _run_order(task, chunk)
+        return _run_order(task, chunk, converged)
 
 
-def _run_order(task: OrderTask, chunk: int) -> OrderResult:
+def _run_order(task: OrderTask, chunk: int, converged: bool = False) -> OrderResult:
     geom, h = task.geom, task.step
     lsf = BandedLSF(geom, h, task.truncation_sigma)
     methods = task.methods
@@ -566,7 +580,8 @@ def _run_order(task: OrderTask, chunk: int) -> OrderResult:
                 lsf, shifter, obs, task.tau_mismatch if mism else task.tau_true,
                 task.scale_mismatch[sl] if mism else task.scale_true[sl], st_mism if mism else st_true,
                 fit[name],
-                np.where(np.isfinite(start), start, center), task.fm_max_iter, tol_delta, stats[name])
+                np.where(np.isfinite(start), start, center), task.fm_max_iter, tol_delta, stats[name],
+                converged=converged)
             deltas[name][sl] = d_fm
             resid_sumsq[name] += np.bincount(bins, weights=(resid * resid).ravel(), minlength=N_DEPTH_BINS)
 

@@ -10,7 +10,9 @@ the native grid (step 1e-6).  Asserts nothing; prints:
   unit of work) and the top functions by own time (cProfile);
 * ``--compare N``: the previous implementation (``bench/_reference_core.py``) against
   the current one on the same N orders in the same run: CPU per order of each, the
-  speed-up, and the largest |dRV| per method;
+  speed-up, the largest |dRV| per method, and each one's distance from the
+  least-squares optimum (the previous implementation with a new Jacobian at every step,
+  to 1e-9 m/s steps), and the current one from the CCF start against the truth start;
 * ``--dask N``: N orders on a Dask ``LocalCluster`` of 1 and of 2 single-threaded
   worker processes (wall time, speed-up) and the task payload (bytes per task pickled
   whole versus split: light task, order arrays scattered once, shared nights once).
@@ -97,12 +99,22 @@ def profile(tasks: list[OrderTask]) -> None:
 
 
 def compare(tasks: list[OrderTask]) -> None:
+    """Previous against current on the same orders, and both against the least-squares optimum."""
     from bench import _reference_core as reference
 
     run_order(tasks[0])
     t_old = t_new = 0.0
-    worst = dict.fromkeys(tasks[0].methods, 0.0)
+    methods = tasks[0].methods
+    worst = dict.fromkeys(methods, 0.0)  # current - previous
+    off_new = dict.fromkeys(methods, 0.0)  # current - optimum
+    off_old = dict.fromkeys(methods, 0.0)  # previous - optimum
+    start = 0.0  # current from the CCF start - current from the truth
     nan_mismatch = 0
+
+    def diff(a: np.ndarray, b: np.ndarray) -> float:
+        ok = np.isfinite(a) & np.isfinite(b)
+        return float(np.max(np.abs(a[ok] - b[ok]), initial=0.0))
+
     for t in tasks:
         c0 = time.process_time()
         old = reference.run_order(t)
@@ -111,16 +123,29 @@ def compare(tasks: list[OrderTask]) -> None:
         c2 = time.process_time()
         t_old += c1 - c0
         t_new += c2 - c1
-        for m in worst:
+        optimum = reference.run_order(t, converged=True)
+        from_ccf = run_order(t, fm_start="ccf")
+        for m in methods:
             a, b = new.rv_m_s[m], old.rv_m_s[m]
             nan_mismatch += int(np.sum(np.isnan(a) != np.isnan(b)))
-            ok = np.isfinite(a) & np.isfinite(b)
-            worst[m] = max(worst[m], float(np.max(np.abs(a[ok] - b[ok]), initial=0.0)))
+            worst[m] = max(worst[m], diff(a, b))
+            off_new[m] = max(off_new[m], diff(a, optimum.rv_m_s[m]))
+            off_old[m] = max(off_old[m], diff(b, optimum.rv_m_s[m]))
+            start = max(start, diff(from_ccf.rv_m_s[m], a))
     n = len(tasks)
+
+    def fmt(d: dict[str, float]) -> str:
+        return ", ".join(f"{m} {v:.1e}" for m, v in d.items())
+
     print(f"compare: {n} orders, same run: previous {t_old / n:.3f} CPU-s/order, current {t_new / n:.3f} "
           f"CPU-s/order: speed-up x{t_old / t_new:.2f}")
-    print("  max |dRV| current - previous (m/s): " + ", ".join(f"{m} {v:.1e}" for m, v in worst.items())
+    print("  max |dRV| current - previous (m/s): " + fmt(worst)
           + f"; NaN pattern differences: {nan_mismatch}")
+    print("  max |dRV| from the least-squares optimum (previous run to 1e-9 m/s steps with a new Jacobian "
+          "at every step), m/s:")
+    print("    current:  " + fmt(off_new))
+    print("    previous: " + fmt(off_old))
+    print(f"  max |dRV| current from the CCF start - from the truth: {start:.1e} m/s")
 
 
 def dask_speedup(tasks: list[OrderTask]) -> None:

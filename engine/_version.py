@@ -1,3 +1,6 @@
 """Engine version: part of every cache key and of every result's provenance."""
 
-__version__ = "0.1.0"
+#: 0.2.0: the forward models converge to each night's least-squares optimum (the chord
+#: fits of 0.1 stopped short where the residual does not vanish), and the CCF search
+#: clips its coarse grid to each night's window (the BC 30 km/s crash).
+__version__ = "0.2.0"

@@ -144,6 +144,72 @@ def shifted_blocks(v: NDArray[np.float64], q0: NDArray[np.int64], w: NDArray[np.
     return out
 
 
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # dot products: vectorised sums
+def _shift_gradient(v, q0, w, dw, t, tau, state, cfit, fit_idx, q, out):  # type: ignore[no-untyped-def]  # pragma: no cover
+    nn, nt = w.shape
+    n = v.shape[1]
+    nf = fit_idx.size
+    acc = np.empty(nf)
+    for k in range(nn):
+        j = q0[k]
+        tk = t[k]
+        qk = q[k]
+        st = state[k]
+        gd = 0.0
+        for f in range(nf):
+            acc[f] = 0.0
+        if nt == 6:  # quintic: the six rows of V read once for S and S'
+            r0, r1, r2, r3, r4, r5 = v[j], v[j + 1], v[j + 2], v[j + 3], v[j + 4], v[j + 5]
+            w0, w1, w2, w3, w4, w5 = w[k, 0], w[k, 1], w[k, 2], w[k, 3], w[k, 4], w[k, 5]
+            e0, e1, e2, e3, e4, e5 = dw[k, 0], dw[k, 1], dw[k, 2], dw[k, 3], dw[k, 4], dw[k, 5]
+            for i in range(n):
+                a0, a1, a2, a3, a4, a5 = r0[i], r1[i], r2[i], r3[i], r4[i], r5[i]
+                tq = tk[i] * qk[i]
+                gd += (e0 * a0 + e1 * a1 + e2 * a2 + e3 * a3 + e4 * a4 + e5 * a5) * tq
+                stq = (w0 * a0 + w1 * a1 + w2 * a2 + w3 * a3 + w4 * a4 + w5 * a5) * tq
+                for f in range(nf):
+                    acc[f] += stq * tau[st, fit_idx[f], i]
+        else:  # any order
+            for i in range(n):
+                s = 0.0
+                d = 0.0
+                for m in range(nt):
+                    a = v[j + m, i]
+                    s += w[k, m] * a
+                    d += dw[k, m] * a
+                tq = tk[i] * qk[i]
+                gd += d * tq
+                stq = s * tq
+                for f in range(nf):
+                    acc[f] += stq * tau[st, fit_idx[f], i]
+        out[k, 0] = gd
+        for f in range(nf):
+            out[k, 1 + f] = -cfit[k, f] * acc[f]
+
+
+def shift_gradient(v: NDArray[np.float64], q0: NDArray[np.int64], w: NDArray[np.float64],
+                   dw: NDArray[np.float64], t: NDArray[np.float64], tau: NDArray[np.floating],
+                   state: NDArray[np.int64], cfit: NDArray[np.float64], fit_idx: NDArray[np.int64],
+                   q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The forward model's gradient ``J r`` from the back-projected residual ``q = K^T r``.
+
+    With the names of :func:`shifted_blocks` and ``q[n]`` night ``n``'s residual taken
+    back to native samples by ``K^T``::
+
+        out[n, 0]     =  sum_i S'_n(i) T_n(i) q_n(i)                       (<dM/d delta, r>)
+        out[n, 1 + f] = -cfit[n, f] sum_i S_n(i) T_n(i) tau[state[n], fit_idx[f], i] q_n(i)
+
+    since ``<K x, r> = <x, K^T r>``: every parameter's gradient from one back projection,
+    without the Jacobian columns through K.
+    """
+    out = np.empty((q0.size, 1 + fit_idx.size))
+    _shift_gradient(v, np.ascontiguousarray(q0, dtype=np.int64), np.ascontiguousarray(w),
+                    np.ascontiguousarray(dw), np.ascontiguousarray(t), tau,
+                    np.ascontiguousarray(state, dtype=np.int64), np.ascontiguousarray(cfit),
+                    np.ascontiguousarray(fit_idx, dtype=np.int64), np.ascontiguousarray(q), out)
+    return out
+
+
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # a dot product: vectorised sum
 def _gather_matvec(a, rows, x, out):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     nc, n = a.shape[1], a.shape[2]

@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 from engine.constants import C_M_S
-from engine.sim._kernels import gauss_newton_pieces, optical_depth, shifted_blocks
+from engine.sim._kernels import gauss_newton_pieces, optical_depth, shift_gradient, shifted_blocks
 from engine.sim.orders import BandedLSF, OrderGeometry, shift_taps, shift_weights
 
 __all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
@@ -64,10 +64,12 @@ TauArray = NDArray[np.floating[Any]]
 #: Bins of telluric depth for the forward-model residual statistics (figure 8).
 N_DEPTH_BINS = 50
 _ROOT_ITER = 60  # Illinois iterations at most (typically ~10 to 1e-13 samples)
-_GN_TOL_V_M_S = 1e-4  # Gauss-Newton stops when |dv| < 0.1 mm/s (error ~ next step ~ 1e-6 m/s) ...
-_GN_TOL_ALPHA = 1e-5  # ... and every |d alpha| < 1e-5
-_CHORD_DELTA = 0.1  # samples: Jacobian frozen (chord method) after a full step smaller than this ...
-_CHORD_TAU = 0.05  # ... that changed no optical depth by more than this
+_GN_TOL_V_M_S = 1e-6  # a fit ends with a step below 1e-6 m/s (measured within 5e-7 m/s of the optimum),
+# an alpha step counted as the shift that changes the model as much
+_EXACT_FIT = 1e-24  # |r|^2 below this fraction of |obs|^2: rounding noise, a perfect fit
+_CHORD_DELTA = 0.3  # samples: after a full step smaller than this, chord or quasi-Newton steps
+_CHORD_RATE = 0.1  # a chord step not 10x shorter than the last: the chord stops, quasi-Newton goes on
+_FULL, _CHORD, _QUASI = 0, 1, 2  # forward-model step kinds (see _forward_model)
 _MAX_STEP = 2.0  # samples: largest velocity step of one Gauss-Newton iteration (0.6 km/s)
 _MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
 
@@ -431,72 +433,138 @@ class _Evaluator:
             gauss_newton_pieces(kx.reshape(sel.size, -1, lsf.n_pix), self.obs, sel, with_jac, self.jac,
                                 self.normal, self.resid, self.cost, self.grad)
 
+    def gradient(self, nights: NDArray[np.int64]) -> None:
+        """Residuals, costs and the exact gradient ``J r`` of ``nights`` without ``J``.
+
+        One K (the model) and one K^T (the residual back to native samples) per night,
+        then ``J r`` by :func:`engine.sim._kernels.shift_gradient`.
+        """
+        if nights.size == 0:
+            return
+        lsf = self.lsf
+        size = 4 * self.batch
+        q0_all, w_all, dw_all = self.shifter.taps_of(self.theta[nights, 0])
+        strength_all = self.coeff[nights]
+        strength_all[:, self.fit_idx] *= self.theta[nights, 1:]
+        for b0 in range(0, nights.size, size):
+            part = slice(b0, b0 + size)
+            sel = nights[part]
+            st = self.state[sel]
+            self.clock(self.stage + ":native")
+            od = optical_depth(self.tau, st, strength_all[part])
+            t = np.exp(np.negative(od, out=od), out=od)
+            model = shifted_blocks(self.shifter.v, q0_all[part], w_all[part], dw_all[part], t, self.tau,
+                                   st, self.cfit[sel], self.fit_idx, False)[:, 0]
+            self.clock(self.stage + ":K")
+            r = np.subtract(self.obs[sel], lsf(model))
+            self.resid[sel] = r
+            self.cost[sel] = np.einsum("ij,ij->i", r, r)
+            q = lsf.adjoint(r)
+            self.clock(self.stage + ":native")
+            self.grad[sel] = shift_gradient(self.shifter.v, q0_all[part], w_all[part], dw_all[part], t,
+                                            self.tau, st, self.cfit[sel], self.fit_idx, q)
+            self.clock(self.stage)
+
 
 def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauArray, coeff: FloatArray,
                    month: NDArray[np.int64], fit: NDArray[np.bool_], delta0: FloatArray, max_iter: int,
-                   tol_delta: float, stats: _FMStats, chunk: int = 32, batch: int = 8,
+                   tol_delta: float, stats: _FMStats, chord_first: bool = False,
+                   alpha0: FloatArray | None = None, batch: int = 8,
                    clock: _Clock | None = None, stage: str = "fm") -> tuple[FloatArray, FloatArray]:
-    """Gauss-Newton fit of (delta, alpha_fit) for every night of an order.
+    """Least-squares fit of (delta, alpha_fit) for every night of an order.
 
-    The iteration of each night is that of a fit over its chunk of ``chunk``
-    consecutive nights: the Jacobian is frozen (chord method) per chunk, once every
-    night of the chunk has settled.  All chunks advance together, so the bookkeeping
-    (costs, normal equations, steps) is a few array operations per iteration for all
-    nights, and the native-resolution work runs in cache-sized batches of ``batch``
-    nights (an execution detail: it does not change any iterate).
+    The result is each night's least-squares optimum, the root of the exact gradient
+    ``g = J^T r`` (``r = obs - M``, ``J = dM/dtheta``), to steps below ``tol_delta``
+    (1e-6 m/s; an alpha step counts as the shift that changes the model as much): it
+    does not depend on the iteration path or the start, which are chosen for speed:
+
+    * full Gauss-Newton steps ``theta += (J^T J)^-1 J^T r`` with a new Jacobian
+      (``2 + n_fit`` rows through K) while a step moves some line by more than
+      ``_CHORD_DELTA`` samples;
+    * then quasi-Newton steps ``theta += B^-1 g`` with the exact gradient from one back
+      projection (``g = [<S'T, K^T r>, -<S T a_s tau_s, K^T r>]``: one K and one K^T per
+      night, :meth:`BandedLSF.adjoint`, :func:`engine.sim._kernels.shift_gradient`) and
+      ``B`` started at ``J^T J`` and updated by BFGS from the gradients' changes
+      (Dennis & Schnabel 1983, sec. 9.2), so it tends to the Hessian ``J^T J - sum r
+      d2M``: convergence is superlinear where the residual does not vanish (mismatched
+      templates), where Gauss-Newton is only linear;
+    * ``chord_first`` (the perfect model, whose residual vanishes without noise): first
+      chord steps ``theta += (J^T J)^-1 J^T r`` with the Jacobian frozen (one row through
+      K); their fixed point ``J_frozen^T r = 0`` is the optimum where ``r = 0``, so a fit
+      whose converged residual is rounding noise stops there; any other, or a chord
+      whose steps shrink less than 10x per step, goes on with quasi-Newton steps.
+
+    A step that raised the residual is halved and re-evaluated with the exact gradient.
+    ``alpha0`` (nights x species) starts the fitted strengths (default 1).  All nights
+    advance together; the native-resolution work runs in cache-sized batches of
+    ``batch`` nights (an execution detail: it changes no iterate).  (Engine 0.1's fits
+    took chord steps to the end and stopped at ``J_frozen^T r = 0``: up to ~1 m/s from
+    the optimum on nights of saturated orders with mismatched templates, docs/method.md.)
 
     Returns the fitted shifts (NaN where the fit left the search window) and the
-    flux residuals ``obs - model`` at the solution.
+    flux residuals ``obs - model`` at the last evaluation.
     """
     nn = obs.shape[0]
     fit_idx = np.flatnonzero(fit)
     nf = fit_idx.size
     state = np.asarray(month, dtype=np.int64) - 1
-    group = np.arange(nn) // chunk  # the chunk of each night
-    n_groups = int(group[-1]) + 1 if nn else 0
-    cfit = coeff[:, fit_idx]  # a_ns of each fitted species and night
     theta = np.zeros((nn, 1 + nf))
     theta[:, 0] = delta0
-    theta[:, 1:] = 1.0
+    theta[:, 1:] = 1.0 if alpha0 is None else alpha0[:, fit_idx]
     active = np.ones(nn, dtype=bool)
     bad = np.zeros(nn, dtype=bool)
-    # largest a_s tau_s per night (a_s >= 0, so max_i a tau_i = a max_i tau_i exactly)
-    taumax = cfit * tau.max(axis=2)[state][:, fit_idx].astype(np.float64) if nf else np.zeros((nn, 0))
     prev_cost = np.full(nn, np.inf)
     prev_step = np.zeros((nn, 1 + nf))
-    settled = np.zeros(n_groups, dtype=bool)
+    prev_grad = np.zeros((nn, 1 + nf))
+    exact_grad = np.zeros(nn, dtype=bool)  # prev_grad is an exact gradient (a secant pair's end)
+    mode = np.full(nn, _FULL)
+    hess = np.zeros((nn, 1 + nf, 1 + nf))  # the step's matrix: J^T J, frozen or BFGS-updated
+    # a perfect fit's residual is rounding noise: the chord's fixed point is then the optimum
+    exact_fit = _EXACT_FIT * np.einsum("ij,ij->i", obs, obs)
 
     ev = _Evaluator(lsf, shifter, obs, tau, coeff, state, fit_idx, theta, batch, clock, stage)
-    resid, normal, cost_all, grad = ev.resid, ev.normal, ev.cost, ev.grad
-    evaluate = ev.evaluate
+    normal, cost_all, grad = ev.normal, ev.cost, ev.grad
 
     for it in range(max_iter + 1):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
         stats.iterations = max(stats.iterations, it)
-        last = it == max_iter
-        chord_g = settled.copy()  # chunks reusing their Jacobian once the parameters have settled
-        chord = chord_g[group[idx]]
-        if last:
-            evaluate(idx, False)
+        if it == max_iter:
+            ev.evaluate(idx, False)
             stats.unconverged += idx.size
             break
-        evaluate(idx[chord], False)
-        evaluate(idx[~chord], True)
+        m = mode[idx]
+        ev.evaluate(idx[m == _CHORD], False)
+        ev.gradient(idx[m == _QUASI])
+        ev.evaluate(idx[m == _FULL], True)
         cost = cost_all[idx]
-        # backtracking: a step that raised the residual is halved (and re-evaluated);
-        # a chord step that did so also unfreezes its chunk's Jacobian
+        # backtracking: a step that raised the residual is halved and re-evaluated with the
+        # exact gradient (the matrix and the last accepted gradient stay: the halved step
+        # and the gradients at its two ends are still a secant pair)
         worse = cost > prev_cost[idx] * (1.0 + 1e-12) + 1e-300
         if np.any(worse):
             w_idx = idx[worse]
             prev_step[w_idx] *= 0.5
             theta[w_idx] -= prev_step[w_idx]
-            settled[group[w_idx[chord[worse]]]] = False
+            mode[w_idx] = _QUASI  # a chord step is no descent direction for sure: the exact gradient is
         keep = ~worse
-        k_idx = idx[keep]
-        step = _solve_scaled(normal[k_idx], grad[k_idx])
+        k_idx, km = idx[keep], m[keep]
+        full = km == _FULL
+        hess[k_idx[full]] = normal[k_idx[full]]
+        upd = k_idx[(km == _QUASI) & exact_grad[k_idx]]
+        if upd.size:
+            hess[upd] = _bfgs(hess[upd], prev_step[upd], prev_grad[upd] - grad[upd])
+        step = _solve_scaled(hess[k_idx], grad[k_idx])
         step[:, 0] = np.clip(step[:, 0], -_MAX_STEP, _MAX_STEP)
+        # step sizes in samples: an alpha step counts as the shift that changes the model as much
+        diag = np.einsum("npp->np", hess[k_idx])
+        to_samples = np.sqrt(diag[:, 1:] / np.where(diag[:, :1] > 0.0, diag[:, :1], 1.0))
+        size = np.maximum(np.abs(step[:, 0]), np.max(np.abs(step[:, 1:]) * to_samples, axis=1, initial=0.0))
+        prev_size = np.maximum(np.abs(prev_step[k_idx, 0]),
+                               np.max(np.abs(prev_step[k_idx, 1:]) * to_samples, axis=1, initial=0.0))
+        prev_grad[k_idx] = grad[k_idx]
+        exact_grad[k_idx] = km != _CHORD
         theta[k_idx] += step
         prev_step[k_idx] = step
         prev_cost[k_idx] = cost[keep]
@@ -505,24 +573,35 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
             bad[k_idx[~ok]] = True
             active[k_idx[~ok]] = False
             theta[k_idx[~ok], 0] = delta0[k_idx[~ok]]
-        done = (np.abs(step[:, 0]) < tol_delta) & np.all(np.abs(step[:, 1:]) < _GN_TOL_ALPHA, axis=1)
+        small = size < tol_delta
+        chord = km == _CHORD
+        # done: a small step with the exact gradient, or a converged chord on a perfect fit
+        done = small & (~chord | (cost[keep] <= exact_fit[k_idx]))
         active[k_idx[done]] = False
-        # freeze a chunk's Jacobian (chord method) once a full step moved every line by much
-        # less than its width (< 0.1 sample) and changed every optical depth by < 0.05: it
-        # then changes by ~1%, convergence stays fast and further steps are cheap
-        g_k = group[k_idx]
-        full_g = ~chord_g & (np.bincount(g_k, minlength=n_groups) > 0)
-        if np.any(full_g):
-            dmax = np.zeros(n_groups)
-            np.maximum.at(dmax, g_k, np.abs(step[:, 0]))
-            freeze = full_g & (dmax < _CHORD_DELTA)
-            if nf:
-                amax = np.zeros(n_groups)
-                np.maximum.at(amax, g_k, np.max(np.abs(step[:, 1:]) * taumax[k_idx], axis=1))
-                freeze &= amax < _CHORD_TAU
-            settled |= freeze
+        # a chord's fixed point that is not the optimum, or a chord converging slowly (a residual
+        # that does not vanish): quasi-Newton steps from here
+        mode[k_idx[chord & ~done & (small | (size > _CHORD_RATE * prev_size))]] = _QUASI
+        settle = full & ~done & (np.abs(step[:, 0]) < _CHORD_DELTA)
+        mode[k_idx[settle]] = _CHORD if chord_first else _QUASI
     stats.out_of_window += int(bad.sum())
-    return np.where(bad, np.nan, theta[:, 0]), resid
+    return np.where(bad, np.nan, theta[:, 0]), ev.resid
+
+
+def _bfgs(b: FloatArray, s: FloatArray, y: FloatArray) -> FloatArray:
+    """BFGS update ``B + y y^T / y.s - B s s^T B / s.B.s`` of a batch of matrices.
+
+    ``s`` the steps, ``y`` the changes of the Hessian-side gradient (here ``g_old -
+    g_new`` with ``g = J^T r``, so that ``y ~ H s``).  A pair without positive curvature
+    (``y.s <= 1e-12 |y| |s|``) leaves its matrix as it is (Nocedal & Wright 2006, sec. 6.1).
+    """
+    bs = np.einsum("nij,nj->ni", b, s)
+    ys = np.einsum("ni,ni->n", y, s)
+    sbs = np.einsum("ni,ni->n", s, bs)
+    ok = (ys > 1e-12 * np.linalg.norm(y, axis=1) * np.linalg.norm(s, axis=1)) & (sbs > 0.0)
+    ys, sbs = np.where(ok, ys, 1.0), np.where(ok, sbs, 1.0)
+    new = (b + y[:, :, None] * y[:, None, :] / ys[:, None, None]
+           - bs[:, :, None] * bs[:, None, :] / sbs[:, None, None])
+    return np.where(ok[:, None, None], new, b)
 
 
 def _solve_scaled(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -556,31 +635,41 @@ def _species_depth(lsf: BandedLSF, tau: TauArray, coeff: FloatArray,
 _CCF_NAMES = ("ccf_no_correction", "ccf_division", "ccf_division_mismatch")
 
 
-def run_order(task: OrderTask, *, chunk: int = 32, timings: dict[str, float] | None = None) -> OrderResult:
+def run_order(task: OrderTask, *, chunk: int = 32, timings: dict[str, float] | None = None,
+              fm_start: str = "truth") -> OrderResult:
     """All requested methods for one order over all nights (the unit of work).
 
     Parameters
     ----------
     task : OrderTask
     chunk : int
-        Nights per observation batch and per forward-model chunk: the Jacobian of a
-        chunk is frozen (chord method) once all its nights have settled, so ``chunk``
-        is part of the algorithm; 32 is the engine's (and every cached result's).
+        Nights per observation batch; the CCF's coarse grid is sized per chunk, so
+        ``chunk`` is part of that algorithm; 32 is the engine's (and every cached result's).
     timings : dict, optional
         Accumulates CPU seconds per stage: ``setup``, ``observation``, ``ccf:<method>``
         (correlations and peak search), ``fm:<method>`` (bookkeeping and solves) with
-        ``fm:<method>:native`` (optical depths, shifted star, Jacobian columns) and
-        ``fm:<method>:K`` (the LSF operator); see ``bench/bench_simulation.py``.
+        ``fm:<method>:native`` (optical depths, shifted star, Jacobian columns, gradients)
+        and ``fm:<method>:K`` (the LSF operator and its adjoint); see
+        ``bench/bench_simulation.py``.
+    fm_start : {"truth", "ccf"}
+        Where the forward-model fits start: ``"truth"`` (the simulated shift; the
+        mismatched templates' strengths scaled to the true atmosphere, :func:`_alpha0`)
+        or ``"ccf"`` (a pipeline's start: the division CCF's shift, strengths 1).  The
+        fits converge to each night's least-squares optimum, which does not depend on
+        the start (tested to 1e-6 m/s); the truth is the nearer start, so fewer
+        iterations.  An execution detail: never part of a cache key.
 
     BLAS runs single-threaded inside (``threadpoolctl``): the matrices
     are small, parallelism comes from running orders in processes, and multi-threaded
     BLAS spinning on a shared machine slows small products by 10-40x.
     """
     with threadpool_limits(limits=1, user_api="blas"):
-        return _run_order(task, chunk, _Clock(timings))
+        return _run_order(task, chunk, _Clock(timings), fm_start)
 
 
-def _run_order(task: OrderTask, chunk: int, clock: _Clock) -> OrderResult:
+def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "truth") -> OrderResult:
+    if fm_start not in ("truth", "ccf"):
+        raise ValueError(f"fm_start={fm_start!r}: must be 'truth' or 'ccf'")
     clock("setup")
     geom, h = task.geom, task.step
     lsf = BandedLSF(geom, h, task.truncation_sigma)
@@ -615,6 +704,7 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock) -> OrderResult:
     resid_sumsq = {m: np.zeros(N_DEPTH_BINS) for m in fm}
     deltas = {m: np.full(nn, np.nan) for m in (*_CCF_NAMES, *fm)}
     tsum = np.zeros(geom.n_pix)
+    t_nat_mean = np.zeros(geom.seg_n)  # sum of the nights' true transmission on native samples
     max_depth = 0.0
     edge_count = dict.fromkeys(_CCF_NAMES, 0)
     stats = {m: _FMStats() for m in fm}
@@ -626,13 +716,19 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock) -> OrderResult:
                  or (m == "ccf_division_mismatch" and need_mism)]
     obs_all = np.empty((nn, geom.n_pix))
     bins_all = np.empty((nn, geom.n_pix), dtype=np.intp)
-    corr = {name: np.empty((nn, up.shape[0])) for name in ccf_names}
+    # correlations only with the shifts each chunk's CCF searches can reach (ccf_shift reads
+    # a night's window, +-2 for its bracket, plus the spline taps; the rest stays NaN)
+    corr = {name: np.full((nn, up.shape[0]), np.nan) for name in ccf_names}
+    up_t = np.ascontiguousarray(up.T)
+    k_lo = np.ceil(task.delta_center - task.window_samples).astype(np.int64) - 2 + int(taps[0]) - j_lo
+    k_hi = np.floor(task.delta_center + task.window_samples).astype(np.int64) + 2 + int(taps[-1]) - j_lo + 1
     no_fit, no_coeff = np.zeros(0, dtype=np.int64), np.zeros((nn, 0))
     clock("observation")
     for c0 in range(0, nn, chunk):
         sl = slice(c0, min(c0 + chunk, nn))
         t_true = _optical_depth(task.tau_true, task.scale_true[sl], task.state_true[sl])
         np.exp(np.negative(t_true, out=t_true), out=t_true)
+        t_nat_mean += t_true.sum(axis=0)
         q0, w, dw = shifter.taps_of(task.delta_obs[sl])
         st = shifted_blocks(shifter.v, q0, w, dw, t_true, task.tau_true, no_fit, no_coeff[sl], no_fit,
                             False)[:, 0]  # S(x - delta_obs) T_true in one pass
@@ -657,7 +753,8 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock) -> OrderResult:
             clock(f"ccf:{name}")
             o = obs if name == "ccf_no_correction" else _divide(obs, tconv if name == "ccf_division"
                                                                 else conv[2])
-            np.matmul(o, up.T, out=corr[name][sl])
+            u0, u1 = max(int(k_lo[sl].min()), 0), min(int(k_hi[sl].max()), up.shape[0])
+            corr[name][sl, u0:u1] = o @ up_t[:, u0:u1]
         clock("observation")
     # CCF peaks: one vectorised root search per method and group of chunks (see _ccf_groups)
     for sel in _ccf_groups(task.delta_center, task.window_samples, chunk):
@@ -670,13 +767,17 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock) -> OrderResult:
     for name in fm:
         clock(f"fm:{name}")
         mism = name == "forward_model_mismatch"
-        start = deltas["ccf_division_mismatch" if mism else "ccf_division"]
+        if fm_start == "ccf":  # a pipeline's start: the division CCF, alpha = 1
+            ccf = deltas["ccf_division_mismatch" if mism else "ccf_division"]
+            delta0, alpha0 = np.where(np.isfinite(ccf), ccf, task.delta_center), None
+        else:  # the simulated shift, and the templates scaled to the true atmosphere
+            delta0 = task.delta_obs.copy()
+            alpha0 = _alpha0(task, t_nat_mean / max(nn, 1)) if mism else None
         d_fm, resid = _forward_model(
             lsf, shifter, obs_all, task.tau_mismatch if mism else task.tau_true,
             task.scale_mismatch if mism else task.scale_true,
-            task.state_mismatch if mism else task.state_true, fit[name],
-            np.where(np.isfinite(start), start, task.delta_center), task.fm_max_iter, tol_delta,
-            stats[name], chunk=chunk, clock=clock, stage=f"fm:{name}")
+            task.state_mismatch if mism else task.state_true, fit[name], delta0, task.fm_max_iter, tol_delta,
+            stats[name], chord_first=not mism, alpha0=alpha0, clock=clock, stage=f"fm:{name}")
         deltas[name][:] = d_fm
         for c0 in range(0, nn, chunk):
             sl = slice(c0, min(c0 + chunk, nn))
@@ -706,6 +807,31 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock) -> OrderResult:
         fm_iterations={m: st.iterations for m, st in stats.items()}, n_pix=geom.n_pix,
         issues=tuple(issues),
     )
+
+
+def _alpha0(task: OrderTask, t_mean: FloatArray) -> FloatArray:
+    """Starting strengths of the mismatched fit: each species' template scaled to the truth.
+
+    ``alpha_s = a_true,s <w tau_true,s tau_mis,s> / (a_mis,s <w tau_mis,s^2>)`` over the native
+    samples, ``w`` the order's mean true transmission (where light gets through), per night
+    from its months' tables and strengths.  Only a start: the fit's optimum does not
+    depend on it (tested), it saves iterations where the templates differ.
+    """
+    nn, ns = task.delta_obs.size, task.tau_true.shape[1]
+    out = np.ones((nn, ns))
+    for mt in np.unique(task.state_true):
+        tt = task.tau_true[mt - 1].astype(np.float64)
+        for mm in np.unique(task.state_mismatch):
+            sel = (task.state_true == mt) & (task.state_mismatch == mm)
+            if not sel.any():
+                continue
+            tm = task.tau_mismatch[mm - 1].astype(np.float64)
+            num = np.einsum("si,si,i->s", tt, tm, t_mean)
+            den = np.einsum("si,si,i->s", tm, tm, t_mean)
+            ratio = np.divide(num, den, out=np.ones(ns), where=den > 0.0)
+            s_m = task.scale_mismatch[sel]
+            out[sel] = np.divide(task.scale_true[sel] * ratio, s_m, out=np.ones_like(s_m), where=s_m > 0.0)
+    return out
 
 
 def _divide(obs: FloatArray, tconv: FloatArray) -> FloatArray:

@@ -263,6 +263,8 @@ class BandedLSF:
         width = w.shape[1]
         self.n_pix = geom.n_pix
         self.n_native = geom.seg_n
+        self._lo, self._w = lo, w
+        self._adjoint_blocks: list[tuple[int, int, int, int, FloatArray]] | None = None
         self.blocks: list[tuple[int, int, int, int, FloatArray]] = []
         for b0 in range(0, geom.n_pix, block):
             b1 = min(b0 + block, geom.n_pix)
@@ -279,3 +281,38 @@ class BandedLSF:
         for b0, b1, c0, c1, m in self.blocks:
             np.matmul(x2[:, c0:c1], m, out=out[:, b0:b1])
         return out if np.ndim(x) == 2 else out[0]
+
+    def adjoint(self, y: FloatArray) -> FloatArray:
+        """``K^T`` applied to each row of ``y`` (shape (n, n_pix)) -> (n, n_native).
+
+        ``<K x, y> = <x, K^T y>``: the forward model's exact gradient ``J r`` costs one
+        ``K`` (the model) and one ``K^T`` (the residual back to native samples) per night,
+        whatever the number of fitted parameters.  Applied like ``K``: dense blocks of 32
+        native columns and the pixels that reach them, one GEMM each, no accumulation.
+        """
+        if self._adjoint_blocks is None:
+            self._adjoint_blocks = self._build_adjoint(32)
+        y2 = np.atleast_2d(y)
+        out = np.zeros((y2.shape[0], self.n_native))
+        for c0, c1, p0, p1, a in self._adjoint_blocks:
+            np.matmul(y2[:, p0:p1], a, out=out[:, c0:c1])
+        return out if np.ndim(y) == 2 else out[0]
+
+    def _build_adjoint(self, cols: int) -> list[tuple[int, int, int, int, FloatArray]]:
+        lo, w = self._lo, self._w
+        width = w.shape[1]
+        taps = np.arange(width)
+        blocks = []
+        for c0 in range(0, self.n_native, cols):
+            c1 = min(c0 + cols, self.n_native)
+            p0 = int(np.searchsorted(lo + width, c0, side="right"))
+            p1 = int(np.searchsorted(lo, c1, side="left"))
+            if p1 <= p0:
+                continue
+            jj = np.arange(p0, p1)
+            cc = lo[jj, None] + taps[None, :] - c0
+            inside = (cc >= 0) & (cc < c1 - c0)
+            a = np.zeros((p1 - p0, c1 - c0))
+            a[np.broadcast_to((jj - p0)[:, None], cc.shape)[inside], cc[inside]] = w[p0:p1][inside]
+            blocks.append((c0, c1, p0, p1, a))
+        return blocks

@@ -1,11 +1,19 @@
-"""The optimised ``run_order`` equals the previous plain-numpy implementation.
+"""The optimised ``run_order`` equals the plain-numpy implementation and the least-squares optimum.
 
 ``bench/_reference_core.py`` keeps the ``run_order`` of engine 0.x before the speed work
-(fused numba kernels, all nights' Gauss-Newton iterations advanced together, one CCF
-search per group of chunks).  Both are recomputed here on analytic orders with
+(numba kernels, all nights advanced together, one CCF search per group of chunks, the
+exact-gradient forward model).  Both are recomputed here on analytic orders with
 tellurics, saturation, micro-tellurics, photon noise and a 30 km/s barycentric
-amplitude; every RV must agree to 1e-6 m/s (measured: ~1e-10), NaN where the reference
-has NaN, with the same iterations and warnings.
+amplitude:
+
+* the CCF methods agree with the plain implementation to 1e-6 m/s (measured ~1e-10),
+  NaN where it has NaN, with the same warnings;
+* both forward models agree to 1e-6 m/s with the least-squares optimum, the plain
+  implementation run with a new Jacobian at every step down to 1e-9 m/s steps
+  (``converged=True``): the fits converge to the optimum, whatever their path or start.
+  (The plain implementation's own chord steps stop short of it wherever the residual
+  does not vanish, mismatched templates or photon noise: up to 5e-3 m/s here, ~1 m/s on
+  saturated real orders; docs/method.md.)
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from engine.sim.core import OrderResult, run_order
 from engine.sim.run import build_tasks
 
 TOL_M_S = 1e-6
+FORWARD_MODELS = ("forward_model", "forward_model_mismatch")
 
 
 def _tasks(cfg: SimulationConfig, **kw: object) -> list:  # type: ignore[type-arg]
@@ -26,22 +35,29 @@ def _tasks(cfg: SimulationConfig, **kw: object) -> list:  # type: ignore[type-ar
     return list(build_tasks(cfg, inputs, make_nights(cfg, inputs)))
 
 
-def _assert_equal(new: OrderResult, old: OrderResult) -> None:
+def _max_diff(a: np.ndarray, b: np.ndarray, what: str) -> float:
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=what)
+    ok = np.isfinite(b)
+    return float(np.max(np.abs(a[ok] - b[ok]), initial=0.0))
+
+
+def _assert_equal(new: OrderResult, old: OrderResult, optimum: OrderResult) -> None:
     assert new.rv_m_s.keys() == old.rv_m_s.keys()
     for m in old.rv_m_s:
-        a, b = new.rv_m_s[m], old.rv_m_s[m]
-        np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=m)
-        ok = np.isfinite(b)
-        assert np.max(np.abs(a[ok] - b[ok]), initial=0.0) < TOL_M_S, m
-    assert new.fm_iterations == old.fm_iterations
-    assert new.issues == old.issues
+        if m in FORWARD_MODELS:  # the plain chord fits stop short where the residual does not vanish
+            assert _max_diff(new.rv_m_s[m], optimum.rv_m_s[m], m) < TOL_M_S, m
+        else:
+            assert _max_diff(new.rv_m_s[m], old.rv_m_s[m], m) < TOL_M_S, m
+    assert not [i for i in new.issues if i[1] == "fm_not_converged"]
+    assert [i for i in new.issues if i[1] != "fm_not_converged"] == [
+        i for i in old.issues if i[1] != "fm_not_converged"]
     assert new.max_depth == pytest.approx(old.max_depth, rel=1e-12)
     for w in old.photon_sigma_snr1_m_s:
         assert new.photon_sigma_snr1_m_s[w] == pytest.approx(old.photon_sigma_snr1_m_s[w], rel=1e-12)
     np.testing.assert_array_equal(new.resid_count, old.resid_count)
     for m in old.resid_sumsq:
         # rtol for fitted residuals; atol: the perfect fit's residuals are rounding noise (~1e-21)
-        np.testing.assert_allclose(new.resid_sumsq[m], old.resid_sumsq[m], rtol=1e-6, atol=1e-15)
+        np.testing.assert_allclose(new.resid_sumsq[m], optimum.resid_sumsq[m], rtol=1e-6, atol=1e-15)
         np.testing.assert_array_equal(new.fitted[m], old.fitted[m])
     np.testing.assert_allclose(new.species_max_depth, old.species_max_depth, rtol=1e-12)
 
@@ -62,7 +78,12 @@ def _assert_equal(new: OrderResult, old: OrderResult) -> None:
 )
 def test_run_order_equals_the_reference_implementation(cfg: SimulationConfig, kw: dict) -> None:  # type: ignore[type-arg]
     for task in _tasks(cfg, **kw):
-        _assert_equal(run_order(task), reference.run_order(task))
+        new = run_order(task)
+        _assert_equal(new, reference.run_order(task), reference.run_order(task, converged=True))
+        # the optimum does not depend on where the fits start
+        from_ccf = run_order(task, fm_start="ccf")
+        for m in FORWARD_MODELS:
+            assert _max_diff(from_ccf.rv_m_s[m], new.rv_m_s[m], m) < TOL_M_S, m
 
 
 def test_saturated_order_equals_the_reference() -> None:
@@ -70,7 +91,7 @@ def test_saturated_order_equals_the_reference() -> None:
     cfg = SimulationConfig(min_nm=1000.0, max_nm=1016.0, n_orders=1, n_nights=36)
     for task in _tasks(cfg, star_lines_per_nm=3.0, telluric_lines=lines):
         new, old = run_order(task), reference.run_order(task)
-        _assert_equal(new, old)
+        _assert_equal(new, old, reference.run_order(task, converged=True))
         assert old.max_depth > 0.9  # saturated lines: the fits start far off and backtrack
 
 
@@ -86,3 +107,22 @@ def test_stage_timings_cover_every_method() -> None:
     without = run_order(task)
     for m in cfg.methods:  # timing is an execution detail
         np.testing.assert_array_equal(with_t.rv_m_s[m], without.rv_m_s[m])
+
+
+def test_the_plain_chord_fit_stops_short_of_the_optimum() -> None:
+    """Why the forward models changed: chord steps converge to ``J_frozen^T r = 0``."""
+    cfg = SimulationConfig(min_nm=1600.0, max_nm=1620.0, n_orders=1, n_nights=40, bc_amplitude_km_s=30.0,
+                           photon_noise_snr=200.0, fit_microtellurics=True)
+    task = _tasks(cfg, star_lines_per_nm=4.0, telluric_lines_per_nm=1.5, seed=5)[0]
+    plain, new = reference.run_order(task), run_order(task)
+    optimum = reference.run_order(task, converged=True)
+    for m in FORWARD_MODELS:  # measured: 3e-3 and 1.6e-3 m/s short; the engine within 2e-9
+        assert _max_diff(plain.rv_m_s[m], optimum.rv_m_s[m], m) > 100 * TOL_M_S
+        assert _max_diff(new.rv_m_s[m], optimum.rv_m_s[m], m) < TOL_M_S
+
+
+def test_unknown_fm_start_is_refused() -> None:
+    cfg = SimulationConfig(min_nm=1000.0, max_nm=1016.0, n_orders=1, n_nights=4)
+    task = _tasks(cfg, star_lines_per_nm=3.0, telluric_lines_per_nm=1.0)[0]
+    with pytest.raises(ValueError, match="fm_start"):
+        run_order(task, fm_start="zero")
