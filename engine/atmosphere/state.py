@@ -32,7 +32,8 @@ from engine.atmosphere.synthesis import SPECIES
 from engine.constants import C_KM_S
 from engine.data.layout import DataDir
 from engine.data.products import ProductError, product_status
-from engine.data.store import load_arrays, read_json
+from engine.data.store import read_json
+from engine.data.unpacked import product_arrays
 from engine.grid import GridError, LogGrid
 
 __all__ = ["TelluricState", "TransmissionError", "load_telluric_state", "shift_spectrum", "transmission"]
@@ -117,7 +118,7 @@ def load_telluric_state(
     if not 1 <= int(month) <= 12:
         raise ValueError(f"month must be 1..12, got {month!r}")
     path, _ = _built_path(data, site, int(month))
-    arrays, meta = load_arrays(path)
+    arrays, meta = product_arrays(path, data.cache)  # memory-mapped: a slice reads only its bytes
     full = LogGrid(int(arrays["grid_start"]), int(arrays["grid_n"]), float(arrays["grid_step"]))
     grid = full
     if min_nm is not None or max_nm is not None:

@@ -24,7 +24,8 @@ from numpy.typing import NDArray
 from engine.data.layout import DataDir
 from engine.data.products import BuildContext, Product, ProductError, require_product
 from engine.data.registry import SOURCES
-from engine.data.store import load_arrays, save_arrays
+from engine.data.store import save_arrays
+from engine.data.unpacked import product_arrays
 from engine.grid import NATIVE_STEP, LogGrid
 from engine.stars.linemake import LIST_FILES
 from engine.stars.normalize import ContinuumOptions
@@ -184,7 +185,7 @@ def load_star(
     star = get_star(preset) if isinstance(preset, str) else preset
     prod = product or star_product(star.id)
     path = require_product(prod, data)
-    arrays, meta = load_arrays(Path(path))
+    arrays, meta = product_arrays(Path(path), data.cache)  # memory-mapped: a slice reads only its bytes
     start, n = (int(v) for v in arrays["grid"])
     grid = LogGrid(start=start, n=n, step=float(arrays["step"][0]) if "step" in arrays else NATIVE_STEP)
     spec = StellarSpectrum(grid, arrays["flux"], star, _frozen(meta))
