@@ -8,6 +8,9 @@ workers, never part of a cache key.
 
 * :class:`LocalExecutor` (the default): the tasks in this process (1 worker) or a
   ``concurrent.futures`` process pool with a bounded number of tasks in flight.
+* :class:`PoolExecutor`: a process pool someone else owns and keeps warm across runs
+  (the service's order workers, started at service start with :func:`warm_up` as their
+  initializer, so a run pays neither the interpreter start nor the kernels' loading).
 * :class:`DaskExecutor`: a ``dask.distributed`` cluster (a scheduler address, a
   ``LocalCluster`` for one big machine, or a ``dask-jobqueue`` ``SLURMCluster`` /
   ``PBSCluster``).  The inputs reach each worker once: the arrays that every order
@@ -26,7 +29,7 @@ import dataclasses
 import os
 import pickle
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -34,7 +37,8 @@ import numpy as np
 
 from engine.sim.core import OrderResult, OrderTask, run_order
 
-__all__ = ["DaskExecutor", "LocalExecutor", "OrderExecutor", "Progress", "make_executor", "task_payload"]
+__all__ = ["DaskExecutor", "LocalExecutor", "OrderExecutor", "PoolExecutor", "Progress", "make_executor",
+           "task_payload", "warm_up"]
 
 #: progress(stage, fraction 0..1, message)
 Progress = Callable[[str, float, str], None]
@@ -102,23 +106,97 @@ class LocalExecutor:
 
     def run(self, tasks: Iterable[OrderTask], n: int, progress: Progress | None = None,
             on_result: Callable[[OrderResult], None] | None = None) -> list[OrderResult]:
-        results, add = _collector(n, progress, on_result)
         workers = min(self.workers, os.cpu_count() or 1, max(n, 1))
         if workers <= 1:
+            results, add = _collector(n, progress, on_result)
             for t in tasks:
                 add(run_order(t))
             return results
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            pending: set[Future[OrderResult]] = set()
-            for t in tasks:
-                pending.add(pool.submit(run_order, t))
-                if len(pending) >= 2 * workers:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in done:
-                        add(f.result())
-            for f in pending:
+            return _run_on_pool(pool, workers, tasks, n, progress, on_result)
+
+
+def _run_on_pool(pool: Executor, workers: int, tasks: Iterable[OrderTask], n: int, progress: Progress | None,
+                 on_result: Callable[[OrderResult], None] | None) -> list[OrderResult]:
+    """``tasks`` on ``pool``, at most ``2 * workers`` in flight; results as they finish.
+
+    Whatever stops the run (a failed task, ``progress`` or ``on_result`` raising, e.g. a
+    cancellation) cancels the tasks not yet started; tasks already running finish on
+    their worker and their results are dropped.
+    """
+    results, add = _collector(n, progress, on_result)
+    pending: set[Future[OrderResult]] = set()
+    try:
+        for t in tasks:
+            pending.add(pool.submit(run_order, t))
+            if len(pending) >= 2 * workers:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    add(f.result())
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
                 add(f.result())
-        return results
+    finally:
+        for f in pending:
+            f.cancel()
+    return results
+
+
+@dataclass(frozen=True)
+class PoolExecutor:
+    """A process pool that outlives the run: warm workers, owned (and closed) by the caller.
+
+    Parameters
+    ----------
+    pool : concurrent.futures.Executor
+        E.g. a ``ProcessPoolExecutor`` whose initializer is :func:`warm_up`.
+    workers : int
+        Its worker count (bounds the tasks in flight to ``2 * workers``).
+
+    The pool is not shut down by :meth:`run` or :meth:`close`.  Results are bit-identical
+    to :class:`LocalExecutor`'s (the same pure ``run_order`` on the same tasks).
+    """
+
+    pool: Executor
+    workers: int
+
+    def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise ValueError(f"workers={self.workers}: must be >= 1")
+
+    def close(self) -> None:
+        """Nothing to release (the pool is the caller's)."""
+
+    def __enter__(self) -> PoolExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def run(self, tasks: Iterable[OrderTask], n: int, progress: Progress | None = None,
+            on_result: Callable[[OrderResult], None] | None = None) -> list[OrderResult]:
+        return _run_on_pool(self.pool, self.workers, tasks, n, progress, on_result)
+
+
+def warm_up() -> float:
+    """Import the engine and load the compiled kernels in this process; returns the seconds.
+
+    Runs one tiny analytic order (1 order, 8 nights, every method) so that numba loads
+    each kernel from its on-disk cache (or compiles it once, writing the cache): a
+    process that calls this first (a pool initializer) answers its first real order
+    without the ~1-3 s a fresh interpreter pays.  The result is discarded.
+    """
+    import time
+
+    from engine.sim.config import SimulationConfig
+    from engine.sim.inputs import analytic_inputs
+    from engine.sim.run import run_simulation
+
+    t0 = time.perf_counter()
+    config = SimulationConfig(min_nm=2000.0, max_nm=2010.0, n_orders=1, n_nights=8)
+    run_simulation(config, analytic_inputs(config))
+    return time.perf_counter() - t0
 
 
 # --------------------------------------------------------------------------- Dask

@@ -71,3 +71,71 @@ def test_dask_local_cluster_is_bit_identical_to_the_local_pool() -> None:
     assert payload["tasks"] == CFG.n_orders
     # each order's arrays travel once, the shared nights once; the submitted tasks are light
     assert payload["task_bytes"] < payload["whole_bytes"] / 3
+
+
+def test_pool_executor_on_warm_spawn_workers_is_bit_identical_to_the_serial_path() -> None:
+    """A job's orders spread over 2 warm processes (the service's order pool) equal the serial run."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from engine.sim.executors import PoolExecutor, warm_up
+
+    cfg = SimulationConfig(min_nm=1000.0, max_nm=1048.0, n_orders=6, n_nights=20)
+    inputs = analytic_inputs(cfg, star_lines_per_nm=3.0, telluric_lines_per_nm=0.5)
+    serial = run_simulation(cfg, inputs)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"), initializer=warm_up) as pool:
+        pids = {pool.submit(os.getpid) for _ in range(2)}
+        assert len({f.result() for f in pids}) >= 1
+        ex = PoolExecutor(pool, 2)
+        assert isinstance(ex, OrderExecutor)
+        seen: list[float] = []
+        a = run_simulation(cfg, inputs, executor=ex, progress=lambda s, f, m: seen.append(f))
+        b = run_simulation(cfg, inputs, executor=ex, orders=[4, 1])  # the pool outlives a run
+        assert pool.submit(os.getpid).result() != os.getpid()  # still usable, not this process
+    _assert_identical(serial, a)
+    assert seen[0] == 0.0 and seen[-2] == 1.0
+    np.testing.assert_array_equal(b.extras["order_index"], [1, 4])
+    for m in METHODS:
+        np.testing.assert_array_equal(b.rv_m_s[m], serial.rv_m_s[m][:, [1, 4]])
+    with pytest.raises(ValueError, match="workers"):
+        PoolExecutor(pool, 0)
+
+
+def test_pool_executor_cancels_the_tasks_not_started_when_the_run_stops() -> None:
+    """A cancellation (progress raising) leaves no queued task behind on the shared pool."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from engine.sim.executors import PoolExecutor
+
+    cfg = SimulationConfig(min_nm=1000.0, max_nm=1080.0, n_orders=10, n_nights=8)
+    inputs = analytic_inputs(cfg)
+
+    class Stop(Exception):
+        pass
+
+    def progress(stage: str, fraction: float, message: str) -> None:
+        if stage == "orders" and fraction > 0:
+            raise Stop
+
+    with ThreadPoolExecutor(1) as pool:
+        submitted: list = []
+        real_submit = pool.submit
+
+        def spy(fn, *a, **k):  # type: ignore[no-untyped-def]
+            f = real_submit(fn, *a, **k)
+            submitted.append(f)
+            return f
+
+        pool.submit = spy  # type: ignore[method-assign]
+        with pytest.raises(Stop):  # one thread, but 2 "workers": 4 tasks in flight
+            run_simulation(cfg, inputs, executor=PoolExecutor(pool, 2), progress=progress)
+        assert len(submitted) == 4  # bounded in flight (2 per worker), nothing submitted after the stop
+        assert sum(f.cancelled() for f in submitted) >= 2  # the queued ones: none left behind
+    assert all(f.done() for f in submitted)
+
+
+def test_warm_up_loads_the_kernels() -> None:
+    from engine.sim.executors import warm_up
+
+    assert warm_up() > 0.0
