@@ -2,7 +2,7 @@
 
 The one place where the environment is read (``TELLURIC_RV_DATA``, ``TELLURIC_RV_WORKERS``,
 ``TELLURIC_RV_API_TOKEN``, ``TELLURIC_RV_JOB_RETENTION_DAYS``, ``TELLURIC_RV_CACHE_MAX_GB``,
-``TELLURIC_RV_SCHEDULER``).
+``TELLURIC_RV_SCHEDULER``, ``TELLURIC_RV_ORDER_WORKERS``).
 
 Resolved from the environment only in :meth:`ServiceSettings.from_env` (the engine never
 reads the environment); tests build settings explicitly.
@@ -23,6 +23,7 @@ __all__ = [
     "ENV_CACHE_MAX_GB",
     "ENV_DATA",
     "ENV_JOB_RETENTION_DAYS",
+    "ENV_ORDER_WORKERS",
     "ENV_REFERENCE",
     "ENV_SCHEDULER",
     "ENV_TOKEN",
@@ -43,6 +44,8 @@ ENV_CACHE_MAX_GB = "TELLURIC_RV_CACHE_MAX_GB"
 #: folder of the published reference spectra the validation compares against (docs/validation.md)
 ENV_REFERENCE = "TELLURIC_RV_REFERENCE_DATA"
 ENV_SCHEDULER = "TELLURIC_RV_SCHEDULER"
+#: warm order processes of each job worker (default: the cores; 0: orders run in the job's process)
+ENV_ORDER_WORKERS = "TELLURIC_RV_ORDER_WORKERS"
 
 
 def default_data_root(environ: Mapping[str, str] | None = None) -> Path:
@@ -136,6 +139,12 @@ class ServiceSettings:
         Where the per-order tasks of a simulation run (``TELLURIC_RV_SCHEDULER``): unset,
         in the job's worker process; a Dask scheduler address (``tcp://host:8786``) or
         ``local`` (a ``distributed.LocalCluster`` per simulation), see docs/scaling.md.
+    order_workers : int
+        Warm order processes of each worker (``TELLURIC_RV_ORDER_WORKERS``, default from
+        the environment: the cores): started and warmed at service start, they run a
+        job's per-order tasks in parallel (``service.workers``).  0 (the default of
+        settings built in code, e.g. tests): a job computes its orders in its own
+        worker process, started at the first job.  Unused with a ``scheduler``.
     """
 
     data_root: Path
@@ -151,6 +160,7 @@ class ServiceSettings:
     body_timeout_s: float | None = 10.0
     queue_retry_after_s: int = 30
     scheduler: str | None = None
+    order_workers: int = 0
 
     @property
     def job_db_path(self) -> Path:
@@ -159,12 +169,14 @@ class ServiceSettings:
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None) -> ServiceSettings:
         """Settings from ``TELLURIC_RV_DATA``, ``TELLURIC_RV_WORKERS``, ``TELLURIC_RV_API_TOKEN``,
-        ``TELLURIC_RV_JOB_RETENTION_DAYS`` (0: keep forever), ``TELLURIC_RV_CACHE_MAX_GB`` and
-        ``TELLURIC_RV_SCHEDULER``."""
+        ``TELLURIC_RV_JOB_RETENTION_DAYS`` (0: keep forever), ``TELLURIC_RV_CACHE_MAX_GB``,
+        ``TELLURIC_RV_SCHEDULER`` and ``TELLURIC_RV_ORDER_WORKERS`` (default: the cores)."""
         env = os.environ if environ is None else environ
         workers = _number(env, ENV_WORKERS, "1", int, "a positive integer (worker processes)")
         days = _number(env, ENV_JOB_RETENTION_DAYS, "7", float, "days to keep finished jobs (0: forever)")
         max_gb = _number(env, ENV_CACHE_MAX_GB, "0", float, "the cache size limit in GB (0: no limit)")
+        order_workers = _number(env, ENV_ORDER_WORKERS, str(os.cpu_count() or 1), int,
+                                "a non-negative integer (warm order processes per worker; 0: none)")
         return cls(
             data_root=default_data_root(env),
             workers=max(1, int(workers)),
@@ -172,6 +184,7 @@ class ServiceSettings:
             job_retention_s=days * 86400.0 if days > 0 else None,
             cache_max_bytes=int(max_gb * 1e9) if max_gb > 0 else None,
             scheduler=_scheduler(env),
+            order_workers=int(order_workers),
         )
 
 

@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from engine.sim import InputsSource, SimulationConfig
-from service.workers import new_pool, terminate_pool
+from service.workers import new_pool, order_executor, prime, reset_order_pool, terminate_pool
 
 __all__ = [
     "JOB_ID_PATTERN",
@@ -441,9 +441,16 @@ def _compute(task: SimulationTask) -> str:
         # simulate() answers from the cache (a corrupt entry is moved aside: a miss) or
         # computes and stores; the key is the engine's
         cache = ResultCache(task.cache_root, on_corrupt=_log_corrupt)
-        with _executor(task.scheduler) as executor:
-            result = simulate(task.config, task.source, cache=cache, progress=progress, executor=executor,
-                              orders=task.orders)
+        try:
+            with _executor(task.scheduler) as executor:
+                result = simulate(task.config, task.source, cache=cache, progress=progress,
+                                  executor=executor, orders=task.orders)
+        except BrokenProcessPool:  # an order worker died: new workers; the orders stored so far stay
+            log.warning("an order worker of simulation %s died; retrying its missing orders", task.sim_key)
+            reset_order_pool()
+            with _executor(task.scheduler) as executor:
+                result = simulate(task.config, task.source, cache=cache, progress=progress,
+                                  executor=executor, orders=task.orders)
     finally:
         if timer is not None:
             timer.cancel()
@@ -471,9 +478,13 @@ def simulation_of(key: str) -> str:
 
 @contextmanager
 def _executor(scheduler: str | None) -> Iterator[Any]:
-    """The per-order executor of one computation (None: the engine's in-process default)."""
+    """The per-order executor of one computation.
+
+    No scheduler: this job worker's warm order pool (:func:`service.workers.order_executor`),
+    or None (the engine's in-process default) when the pool has no order workers.
+    """
     if not scheduler:
-        yield None
+        yield order_executor()
         return
     from engine.sim.executors import make_executor
 
@@ -506,6 +517,11 @@ class JobManager:
         Wall-clock limit of one computation.
     retry_after_s : int
         ``Retry-After`` suggested by :class:`QueueFull`.
+    order_workers : int
+        Warm order processes of each worker (:mod:`service.workers`): a computation's
+        per-order tasks run there, spread over the cores; 0: in the worker itself.
+        The workers are started (and warmed) at once, and again whenever the pool is
+        replaced; :attr:`warm` says when they are.
     """
 
     def __init__(
@@ -517,9 +533,12 @@ class JobManager:
         max_pending: int | None = None,
         max_seconds: float | None = None,
         retry_after_s: int = 30,
+        order_workers: int = 0,
     ) -> None:
         self.store = store
         self.workers = max(1, int(workers))
+        self.order_workers = max(0, int(order_workers))
+        self._primed: list[Future[Any]] = []
         self.max_pending = max_pending
         self.max_seconds = max_seconds
         self.retry_after_s = int(retry_after_s)
@@ -532,7 +551,18 @@ class JobManager:
         self.computations = 0
 
     def _new_executor(self) -> ProcessPoolExecutor:
-        return new_pool(self.workers)
+        pool = new_pool(self.workers, order_workers=self.order_workers)
+        if self.order_workers:  # start and warm the workers now, not at the first job
+            self._primed = prime(pool, self.workers)
+        return pool
+
+    @property
+    def warm(self) -> bool:
+        """Whether the workers (and their order workers) are started and warm.
+
+        Always true without order workers (nothing is started ahead of a job then).
+        """
+        return all(f.done() for f in self._primed)
 
     @property
     def executor(self) -> ProcessPoolExecutor:

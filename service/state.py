@@ -168,6 +168,7 @@ class ServiceState:
             max_pending=self.limits.max_pending_jobs,
             max_seconds=self.limits.max_job_seconds,
             retry_after_s=settings.queue_retry_after_s,
+            order_workers=0 if settings.scheduler else settings.order_workers,
         )
         self.figures = FigureRenderer(
             self.cache_root,

@@ -12,17 +12,34 @@ that started the worker exits, and the pools start workers from whichever thread
 submits (short-lived thread-pool threads), so it would kill healthy workers.  The
 polling watchdog is portable and costs one ``getppid`` per interval.  When the workers
 are gone, multiprocessing's resource tracker sees its pipe close and exits too.
+
+**Warm order workers** (issue 10, the design-loop latency).  A simulation pool built
+with ``order_workers > 0`` gives each of its (job) workers a pool of its own: ``order_workers``
+spawn processes whose initializer imports the engine and loads the numba kernels
+(:func:`engine.sim.executors.warm_up`), started by the job worker's initializer.  A
+job then sends its per-order tasks there (:func:`order_executor`), spread over the
+cores, and neither it nor its first order pays an interpreter start or the kernels.
+The order workers watch *their* parent, the job worker, exactly as the job workers
+watch the server: a ``kill -9`` of the server ends the job workers, whose end ends the
+order workers (each within :data:`PARENT_POLL_S`); the hard stop of a job worker
+(``os._exit``) likewise.  :meth:`~service.jobs.JobManager.prime` starts the job workers
+at service start, so the first job finds everything warm (``/readyz`` says when).
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import os
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
 
-__all__ = ["PARENT_POLL_S", "WORKER_EXIT_ORPHANED", "new_pool", "terminate_pool"]
+__all__ = ["PARENT_POLL_S", "WORKER_EXIT_ORPHANED", "new_pool", "order_executor", "prime", "terminate_pool"]
+
+log = logging.getLogger("telluric_rv.service.workers")
 
 #: seconds between two checks of the parent in each worker
 PARENT_POLL_S = 0.5
@@ -44,14 +61,94 @@ def _watch_parent(parent_pid: int, poll_s: float) -> None:
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
-def new_pool(max_workers: int) -> ProcessPoolExecutor:
-    """A spawn-context process pool whose workers exit when this process dies."""
+def new_pool(max_workers: int, *, order_workers: int = 0) -> ProcessPoolExecutor:
+    """A spawn-context process pool whose workers exit when this process dies.
+
+    ``order_workers > 0``: each worker starts its own pool of that many warm order
+    workers (module docstring; :func:`order_executor` hands it to a job).
+    """
+    if order_workers > 0:
+        return ProcessPoolExecutor(
+            max_workers=max(1, int(max_workers)),
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_job_worker,
+            initargs=(os.getpid(), PARENT_POLL_S, int(order_workers)),
+        )
     return ProcessPoolExecutor(
         max_workers=max(1, int(max_workers)),
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_watch_parent,
         initargs=(os.getpid(), PARENT_POLL_S),
     )
+
+
+#: this (job) worker's warm order pool and its size; None: orders run in this process
+_ORDERS: dict[str, Any] = {"pool": None, "workers": 0}
+
+
+def _init_order_worker(parent_pid: int, poll_s: float) -> None:
+    """Order-worker initializer: watch the job worker, then import and warm the engine."""
+    _watch_parent(parent_pid, poll_s)
+    from engine.sim.executors import warm_up
+
+    warm_up()
+
+
+def _start_order_pool(workers: int) -> ProcessPoolExecutor:
+    """``workers`` warm order processes (each spawned now; returns once all are warm)."""
+    pool = ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_order_worker,
+        initargs=(os.getpid(), PARENT_POLL_S),
+    )
+    # one submission per worker: each spawns a process (none is idle yet), whose
+    # initializer warms it before it takes any task
+    wait([pool.submit(os.getpid) for _ in range(workers)])
+    return pool
+
+
+def _init_job_worker(parent_pid: int, poll_s: float, order_workers: int) -> None:
+    """Job-worker initializer: watch the server, start the warm order pool, import the engine."""
+    _watch_parent(parent_pid, poll_s)
+    try:
+        _ORDERS.update(pool=_start_order_pool(order_workers), workers=order_workers)
+    except Exception:  # never a broken job pool: the jobs then compute their orders here
+        log.exception("could not start %d order workers; jobs compute their orders in their own process",
+                      order_workers)
+    import service.jobs  # noqa: F401  (the engine, scipy: what every job unpickles and runs)
+
+
+def order_executor() -> Any:
+    """This job worker's warm :class:`~engine.sim.executors.PoolExecutor`, or None (in-process).
+
+    A pool found broken (an order worker died) is replaced by a fresh one first.
+    """
+    pool = _ORDERS["pool"]
+    if pool is None:
+        return None
+    from engine.sim.executors import PoolExecutor
+
+    try:
+        pool.submit(os.getpid)  # raises at once when the pool is broken
+    except (BrokenProcessPool, RuntimeError):
+        log.warning("order pool broken: starting %d fresh order workers", _ORDERS["workers"])
+        pool = _start_order_pool(int(_ORDERS["workers"]))
+        _ORDERS["pool"] = pool
+    return PoolExecutor(pool, int(_ORDERS["workers"]))
+
+
+def reset_order_pool() -> None:
+    """Forget a pool that broke during a job (the next :func:`order_executor` starts a new one)."""
+    pool = _ORDERS["pool"]
+    if pool is not None:
+        pool.shutdown(wait=False, cancel_futures=True)
+        _ORDERS["pool"] = _start_order_pool(int(_ORDERS["workers"]))
+
+
+def prime(pool: ProcessPoolExecutor, workers: int) -> list[Any]:
+    """Start ``workers`` processes of ``pool`` now (they run their initializers); returns the futures."""
+    return [pool.submit(os.getpid) for _ in range(max(1, int(workers)))]
 
 
 def terminate_pool(pool: ProcessPoolExecutor, *, grace_s: float = 1.0, join_s: float = 5.0) -> None:

@@ -51,4 +51,7 @@ def readyz(svc: StateDep) -> dict[str, Any]:
     return {
         "status": "ready",
         "inputs": ("supplied inputs source" if svc.supplied_inputs else "data products"),
+        # started and warm (engine imported, kernels loaded): the first job pays no start-up
+        "warm": svc.jobs.warm,
+        "workers": {"jobs": svc.jobs.workers, "orders_per_job": svc.jobs.order_workers},
     }
