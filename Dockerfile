@@ -37,7 +37,7 @@ ENV PATH=/opt/venv/bin:$PATH \
     TELLURIC_RV_WORKERS=1 \
     MPLBACKEND=Agg \
     MPLCONFIGDIR=/tmp/matplotlib \
-    NUMBA_CACHE_DIR=/tmp/numba
+    NUMBA_CACHE_DIR=/data/cache/numba
 RUN groupadd --system --gid 10001 telluric \
  && useradd --system --uid 10001 --gid telluric --home-dir /home/telluric --create-home telluric \
  && mkdir -p /data \
@@ -45,7 +45,8 @@ RUN groupadd --system --gid 10001 telluric \
 COPY --from=builder /opt/venv /opt/venv
 USER telluric:telluric
 WORKDIR /home/telluric
-# data products, the result cache and the job database live here (TELLURIC_RV_DATA)
+# data products, the result cache, the job database and the compiled numba kernels
+# (NUMBA_CACHE_DIR: the package folder is read-only; kept across restarts) live here
 VOLUME ["/data"]
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \

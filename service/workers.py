@@ -116,7 +116,11 @@ def _init_job_worker(parent_pid: int, poll_s: float, order_workers: int) -> None
     except Exception:  # never a broken job pool: the jobs then compute their orders here
         log.exception("could not start %d order workers; jobs compute their orders in their own process",
                       order_workers)
-    import service.jobs  # noqa: F401  (the engine, scipy: what every job unpickles and runs)
+    # what every job unpickles and runs, and what its input loading imports (astropy, the
+    # product readers): ~2 s a fresh interpreter would pay at the first job
+    import engine.atmosphere  # noqa: F401
+    import engine.stars  # noqa: F401
+    import service.jobs  # noqa: F401
 
 
 def order_executor() -> Any:

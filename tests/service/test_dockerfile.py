@@ -55,6 +55,9 @@ def test_dockerfile_is_multistage_slim_non_root_with_volume_and_healthcheck() ->
     assert data, "TELLURIC_RV_DATA must be set"
     volumes = [v for w, r in ins if w == "VOLUME" for v in _exec_form(r)]
     assert data.group(1) in volumes
+    # the compiled kernels persist in the data volume (the installed package folder is read-only)
+    numba = re.search(r"NUMBA_CACHE_DIR=(\S+)", env)
+    assert numba and numba.group(1).startswith(data.group(1).rstrip("/") + "/")
     (health,) = [r for w, r in ins if w == "HEALTHCHECK"]
     assert "/healthz" in health and "CMD [" in health
     (cmd,) = [r for w, r in ins if w == "CMD"]
