@@ -19,7 +19,8 @@ polling latency of the client, and, measured in a fresh process, the pieces a fr
 worker pays (imports, the numba kernels' first call, the input loading per product with
 the compressed products and with the unpacked cache, the CPU of one order).
 
-``--serial-job`` starts the server with ``TELLURIC_RV_ORDER_WORKERS=0`` (the job computes
+Without ``--breakdown`` the job is followed by long polls (``GET /v1/jobs/{id}?wait=5``),
+as the clients do.  ``--serial-job`` starts the server with ``TELLURIC_RV_ORDER_WORKERS=0`` (the job computes
 its orders serially in its own worker process, and no worker is warmed at start: the
 path before issue 10's latency work) so before/after run on one machine in one session.
 
@@ -51,7 +52,7 @@ def _ts(stamp: str) -> float:
     return datetime.fromisoformat(stamp.replace("Z", "+00:00")).timestamp()
 
 
-def _budget(c: httpx.Client, body: dict[str, Any], poll_s: float = 0.05,
+def _budget(c: httpx.Client, body: dict[str, Any], poll_s: float = 0.005,
             timeline: list[tuple[float, str, str]] | None = None) -> tuple[float, dict[str, Any]]:
     """POST a budget and follow its job; ``timeline`` gets (seconds since POST, stage, message)."""
     t0 = time.perf_counter()
@@ -61,7 +62,8 @@ def _budget(c: httpx.Client, body: dict[str, Any], poll_s: float = 0.05,
         loc = r.headers["location"]
         seen = ("", "")
         while True:
-            job = c.get(loc).json()
+            # the breakdown polls every 5 ms to see each stage; else one long poll at a time
+            job = c.get(loc, params=None if timeline is not None else {"wait": 5}).json()
             now = time.perf_counter() - t0
             if timeline is not None and (job["stage"], job["message"]) != seen:
                 seen = (job["stage"], job["message"])
@@ -70,7 +72,8 @@ def _budget(c: httpx.Client, body: dict[str, Any], poll_s: float = 0.05,
                 if timeline is not None:  # when the server recorded it, against when we saw it
                     timeline.append((_ts(job["updated_at"]) - wall0, "recorded", job["state"]))
                 break
-            time.sleep(poll_s)
+            if timeline is not None:
+                time.sleep(poll_s)
         if job["state"] != "done":
             raise SystemExit(f"job {job['state']}: {job.get('problem')}")
         r = c.get(f"{loc}/result")
@@ -220,8 +223,7 @@ def main() -> None:
                   f"load {os.getloadavg()[0]:.2f}")
             for band in ("K", "J"):
                 timeline: list[tuple[float, str, str]] | None = [] if args.breakdown else None
-                dt, b = _budget(c, {**base, "ranges": [{"preset": band}]},
-                                poll_s=0.005 if args.breakdown else 0.05, timeline=timeline)
+                dt, b = _budget(c, {**base, "ranges": [{"preset": band}]}, timeline=timeline)
                 sid = b["simulation_id"]
                 n = len(c.get(f"/v1/simulations/{sid}/orders").json()["orders"])
                 row = b["ranges"][0]

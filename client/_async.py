@@ -37,6 +37,7 @@ from client._base import (
     as_sweep,
     check,
     finished,
+    long_poll_s,
     next_interval,
     parse,
     parse_budget_or_job,
@@ -115,8 +116,10 @@ class AsyncTelluricRVClient:
         body = as_request(request, fields).model_dump(mode="json", exclude_unset=True)
         return parse_budget_or_job(await self._http.post("/v1/budgets", json=body))
 
-    async def job(self, job_id: str) -> JobOut:
-        return parse(await self._http.get(f"/v1/jobs/{job_id}"), JobOut)
+    async def job(self, job_id: str, *, wait: float = 0.0) -> JobOut:
+        """The job's state; ``wait > 0``: a long poll, answered once it finishes or after ``wait`` s."""
+        params = {"wait": round(wait, 3)} if wait > 0 else None
+        return parse(await self._http.get(f"/v1/jobs/{job_id}", params=params), JobOut)
 
     async def cancel(self, job_id: str) -> JobOut:
         return parse(await self._http.delete(f"/v1/jobs/{job_id}"), JobOut)
@@ -132,20 +135,29 @@ class AsyncTelluricRVClient:
         poll_interval: float = 0.1,
         max_interval: float = 2.0,
         progress: Progress | None = None,
+        long_poll: float = 5.0,
     ) -> JobOut:
-        """Poll a job until done; raises :class:`~client.JobFailed` or :class:`~client.JobTimeout`."""
+        """Follow a job until done; raises :class:`~client.JobFailed` or :class:`~client.JobTimeout`.
+
+        Long polls (``GET /v1/jobs/{id}?wait=``, at most ``long_poll`` s each): the end
+        of the job is seen within ~20 ms.  A server that answers at once (no long poll)
+        is polled with a back-off from ``poll_interval`` to ``max_interval``.
+        """
         deadline = time.monotonic() + timeout
         interval = poll_interval
         while True:
-            job = await self.job(job_id)
+            asked = time.monotonic()
+            wait = long_poll_s(long_poll, deadline - asked, self._http)
+            job = await self.job(job_id, wait=wait)
             if progress is not None:
                 progress(job.stage, job.progress, job.message)
             if finished(job):
                 return job
             if time.monotonic() + interval > deadline:
                 raise JobTimeout(job, timeout)
-            await asyncio.sleep(interval)
-            interval = next_interval(interval, max_interval)
+            if time.monotonic() - asked < 0.5 * wait or wait == 0:  # not long-polled: back off
+                await asyncio.sleep(interval)
+                interval = next_interval(interval, max_interval)
 
     async def budget(
         self,

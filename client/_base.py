@@ -76,6 +76,18 @@ def finished(job: JobOut) -> bool:
     return job.state.value == "done"
 
 
+#: the server's longest long poll (``GET /v1/jobs/{id}?wait=``, seconds)
+MAX_LONG_POLL_S = 10.0
+
+
+def long_poll_s(long_poll: float, remaining_s: float, http: Any) -> float:
+    """Seconds one long poll may wait: within the server's limit, the caller's deadline
+    and half the HTTP client's read timeout (so the request itself never times out)."""
+    read = getattr(getattr(http, "timeout", None), "read", None)
+    cap = MAX_LONG_POLL_S if read is None else min(MAX_LONG_POLL_S, 0.5 * float(read))
+    return max(0.0, min(float(long_poll), cap, remaining_s))
+
+
 def next_interval(interval: float, cap: float) -> float:
     """Polling back-off: x1.5 up to ``cap``."""
     return min(cap, interval * 1.5)

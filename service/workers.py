@@ -118,7 +118,7 @@ def _init_job_worker(parent_pid: int, poll_s: float, order_workers: int) -> None
                       order_workers)
     # what every job unpickles and runs, and what its input loading imports (astropy, the
     # product readers): ~2 s a fresh interpreter would pay at the first job
-    import engine.atmosphere  # noqa: F401
+    import engine.atmosphere
     import engine.stars  # noqa: F401
     import service.jobs  # noqa: F401
 

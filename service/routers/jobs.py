@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
+import time
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Response
+from fastapi import APIRouter, Path, Query, Response
 from fastapi.concurrency import run_in_threadpool
 
 from api_schemas import BudgetRequest, BudgetResponse, JobOut, Problem
@@ -19,6 +21,14 @@ router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
 #: validated before any lookup (a malformed id is a 422 that does not echo it)
 JobId = Annotated[str, Path(pattern=JOB_ID_PATTERN, description="job id (32 hex digits)")]
+#: longest long poll of ``GET /v1/jobs/{id}?wait=`` (seconds)
+MAX_WAIT_S = 10.0
+#: how often a long poll re-reads the job row (one indexed SQLite read)
+LONG_POLL_STEP_S = 0.02
+Wait = Annotated[float, Query(ge=0.0, le=MAX_WAIT_S,
+                              description="long poll: answer once the job is finished (done, failed, "
+                                          f"cancelled) or after this many seconds (0..{MAX_WAIT_S:g}; "
+                                          "default 0: at once)")]
 
 
 def job_out(svc: ServiceState, record: JobRecord) -> JobOut:
@@ -46,9 +56,19 @@ def _record(svc: ServiceState, job_id: str) -> JobRecord:
 
 
 @router.get("/{job_id}", summary="Job state and progress", responses=problem_responses(404, 422, 503))
-def get_job(job_id: JobId, svc: StateDep) -> JobOut:
-    """State (queued|running|done|failed|cancelled), progress 0..1 with its stage, links when done."""
-    return job_out(svc, _record(svc, job_id))
+async def get_job(job_id: JobId, svc: StateDep, wait: Wait = 0.0) -> JobOut:
+    """State (queued|running|done|failed|cancelled), progress 0..1 with its stage, links when done.
+
+    With ``?wait=S`` the answer comes as soon as the job finishes, or after ``S``
+    seconds with its progress then: a client follows a job with one request per ``S``
+    seconds and learns of the end within ~20 ms (no polling interval to tune).
+    """
+    record = await run_in_threadpool(_record, svc, job_id)
+    deadline = time.monotonic() + wait
+    while record.live and time.monotonic() < deadline:
+        await asyncio.sleep(min(LONG_POLL_STEP_S, max(0.0, deadline - time.monotonic())))
+        record = await run_in_threadpool(_record, svc, job_id)
+    return job_out(svc, record)
 
 
 @router.delete("/{job_id}", summary="Cancel a job", responses=problem_responses(404, 409, 422, 503))

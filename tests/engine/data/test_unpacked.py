@@ -104,7 +104,7 @@ def test_copy_is_addressed_by_the_product_sha256_and_earlier_builds_go(tmp_path:
 
 def test_no_copy_of_a_file_that_does_not_match_its_sidecar(tmp_path: Path,
                                                            caplog: pytest.LogCaptureFixture) -> None:
-    path, sha = _product(tmp_path)
+    path, _ = _product(tmp_path)
     path.with_name(path.name + ".json").write_text(json.dumps({"sha256": "f" * 64}))
     with caplog.at_level(logging.WARNING, logger="telluric_rv.engine.data"):
         got, _ = product_arrays(path, tmp_path / "cache")
