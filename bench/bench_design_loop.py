@@ -146,8 +146,8 @@ def read_span(read):
 
 t = time.perf_counter(); read_span(load_arrays); out["tellurics_compressed_s"] = time.perf_counter() - t
 with tempfile.TemporaryDirectory() as tmp:  # a fresh unpacked cache: the first read writes it
-    t = time.perf_counter(); read_span(lambda p: product_arrays(p, Path(tmp)))
-    out["tellurics_unpack_first_s"] = time.perf_counter() - t
+    t = time.perf_counter(); product_arrays(paths[0], Path(tmp))
+    out["unpack_one_s"] = time.perf_counter() - t
 t = time.perf_counter(); read_span(lambda p: product_arrays(p, data.cache))
 out["tellurics_unpacked_s"] = time.perf_counter() - t
 t = time.perf_counter()
@@ -185,7 +185,7 @@ def _pieces(body: dict[str, Any], data_root: str) -> None:
     print(f"    24 telluric site-months over the span: {p['tellurics_compressed_s']:.2f} s from the "
           f"compressed .npz, {p['tellurics_unpacked_s']:.2f} s memory-mapped from the unpacked cache "
           f"({p['tellurics_compressed_s'] / 24 * 1e3:.0f} vs {p['tellurics_unpacked_s'] / 24 * 1e3:.1f} ms "
-          f"per product; writing the cache, once per product build: {p['tellurics_unpack_first_s']:.2f} s)")
+          f"per product; writing one product's copy, once per build: {p['unpack_one_s']:.2f} s)")
     print(f"    load_inputs (star, 24 tellurics, PWV) with the unpacked cache: {p['load_inputs_s']:.2f} s")
     print(f"    building one order's task: {p['build_task_s'] * 1e3:.0f} ms, "
           f"{p['task_bytes'] / 1e6:.1f} MB pickled")
