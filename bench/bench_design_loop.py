@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -189,8 +190,16 @@ def _pieces(body: dict[str, Any], data_root: str) -> None:
     print(f"    load_inputs (star, 24 tellurics, PWV) with the unpacked cache: {p['load_inputs_s']:.2f} s")
     print(f"    building one order's task: {p['build_task_s'] * 1e3:.0f} ms, "
           f"{p['task_bytes'] / 1e6:.1f} MB pickled")
-    print(f"    CPU of one order: {statistics.median(cpu):.2f} s median of {len(cpu)} "
-          f"(x {p['n_orders']} orders = {statistics.median(cpu) * p['n_orders']:.1f} CPU-s)")
+    med = statistics.median(cpu)
+    print(f"    CPU of one order: {med:.2f} s median of {len(cpu)} "
+          f"(x {p['n_orders']} orders = {med * p['n_orders']:.1f} CPU-s)")
+    cores = os.cpu_count() or 1
+    rounds = math.ceil(p["n_orders"] / cores)
+    print(f"    critical path on {cores} idle cores (inputs + {rounds} rounds of one order): "
+          f"{p['load_inputs_s'] + rounds * med:.1f} s warm, vs "
+          f"{p['import_s'] + p['kernels_first_call_s']:.1f} s of start-up + "
+          f"{p['tellurics_compressed_s']:.1f} s of compressed tellurics + "
+          f"{p['n_orders'] * med:.1f} s of serial orders before (load now {os.getloadavg()[0]:.1f})")
 
 
 def main() -> None:
