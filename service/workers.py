@@ -22,8 +22,10 @@ cores, and neither it nor its first order pays an interpreter start or the kerne
 The order workers watch *their* parent, the job worker, exactly as the job workers
 watch the server: a ``kill -9`` of the server ends the job workers, whose end ends the
 order workers (each within :data:`PARENT_POLL_S`); the hard stop of a job worker
-(``os._exit``) likewise.  :meth:`~service.jobs.JobManager.prime` starts the job workers
-at service start, so the first job finds everything warm (``/readyz`` says when).
+(``os._exit``) likewise.  :func:`prime` starts the job workers at service start
+(:class:`~service.jobs.JobManager` calls it for every new pool), so the first job
+finds everything warm (``/readyz`` says when).  Order workers that cannot start (their
+warm-up fails) leave the job worker computing its orders itself, as before.
 """
 
 from __future__ import annotations
@@ -33,11 +35,12 @@ import multiprocessing
 import os
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-__all__ = ["PARENT_POLL_S", "WORKER_EXIT_ORPHANED", "new_pool", "order_executor", "prime", "terminate_pool"]
+__all__ = ["PARENT_POLL_S", "WORKER_EXIT_ORPHANED", "new_pool", "order_executor", "prime", "reset_order_pool",
+           "terminate_pool"]
 
 log = logging.getLogger("telluric_rv.service.workers")
 
@@ -94,28 +97,34 @@ def _init_order_worker(parent_pid: int, poll_s: float) -> None:
     warm_up()
 
 
-def _start_order_pool(workers: int) -> ProcessPoolExecutor:
-    """``workers`` warm order processes (each spawned now; returns once all are warm)."""
+def _start_order_pool(workers: int) -> ProcessPoolExecutor | None:
+    """``workers`` warm order processes (each spawned now; returns once all are warm).
+
+    None (logged) when they cannot start: this job worker then computes its orders itself.
+    """
     pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_order_worker,
         initargs=(os.getpid(), PARENT_POLL_S),
     )
-    # one submission per worker: each spawns a process (none is idle yet), whose
-    # initializer warms it before it takes any task
-    wait([pool.submit(os.getpid) for _ in range(workers)])
+    try:
+        # one submission per worker: each spawns a process (none is idle yet), whose
+        # initializer warms it before it takes any task
+        for f in [pool.submit(os.getpid) for _ in range(workers)]:
+            f.result()
+    except Exception:  # a warm-up that fails breaks the pool: never hand it to a job
+        log.exception("could not start %d order workers; this job worker computes its orders itself",
+                      workers)
+        pool.shutdown(wait=False, cancel_futures=True)
+        return None
     return pool
 
 
 def _init_job_worker(parent_pid: int, poll_s: float, order_workers: int) -> None:
     """Job-worker initializer: watch the server, start the warm order pool, import the engine."""
     _watch_parent(parent_pid, poll_s)
-    try:
-        _ORDERS.update(pool=_start_order_pool(order_workers), workers=order_workers)
-    except Exception:  # never a broken job pool: the jobs then compute their orders here
-        log.exception("could not start %d order workers; jobs compute their orders in their own process",
-                      order_workers)
+    _ORDERS.update(pool=_start_order_pool(order_workers), workers=order_workers)
     # what every job unpickles and runs, and what its input loading imports (astropy, the
     # product readers): ~2 s a fresh interpreter would pay at the first job
     import engine.atmosphere
@@ -126,7 +135,7 @@ def _init_job_worker(parent_pid: int, poll_s: float, order_workers: int) -> None
 def order_executor() -> Any:
     """This job worker's warm :class:`~engine.sim.executors.PoolExecutor`, or None (in-process).
 
-    A pool found broken (an order worker died) is replaced by a fresh one first.
+    A pool found broken (an order worker died between two jobs) is replaced first.
     """
     pool = _ORDERS["pool"]
     if pool is None:
@@ -137,13 +146,15 @@ def order_executor() -> Any:
         pool.submit(os.getpid)  # raises at once when the pool is broken
     except (BrokenProcessPool, RuntimeError):
         log.warning("order pool broken: starting %d fresh order workers", _ORDERS["workers"])
-        pool = _start_order_pool(int(_ORDERS["workers"]))
-        _ORDERS["pool"] = pool
+        reset_order_pool()
+        pool = _ORDERS["pool"]
+        if pool is None:
+            return None
     return PoolExecutor(pool, int(_ORDERS["workers"]))
 
 
 def reset_order_pool() -> None:
-    """Forget a pool that broke during a job (the next :func:`order_executor` starts a new one)."""
+    """Replace this job worker's order pool (broken: an order worker died) by fresh warm workers."""
     pool = _ORDERS["pool"]
     if pool is not None:
         pool.shutdown(wait=False, cancel_futures=True)
