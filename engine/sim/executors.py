@@ -303,6 +303,7 @@ class DaskExecutor:
 
     def run(self, tasks: Iterable[OrderTask], n: int, progress: Progress | None = None,
             on_result: Callable[[OrderResult], None] | None = None) -> list[OrderResult]:
+        from dask.sizeof import sizeof
         from distributed import as_completed
 
         client = self.client
@@ -322,13 +323,15 @@ class DaskExecutor:
             if shared is None:  # the first task's per-night arrays: to every worker, once
                 shared = {f: getattr(t, f) for f in NIGHT_ARRAYS}
                 shared_future = client.scatter([shared], broadcast=True, hash=False)[0]
-                payload["shared_bytes"] = len(pickle.dumps(shared, protocol=5))
+                payload["shared_bytes"] = sizeof(shared)
             own_future = client.scatter([own], hash=False)[0]  # this order's arrays, once
             queue.add(client.submit(_run_split, light, own_future, shared_future, names, pure=False))
+            # bytes counted from the arrays (dask.sizeof), not by pickling 5 MB per task again
+            light_bytes, own_bytes = len(pickle.dumps(light, protocol=5)), sizeof(own)
             payload["tasks"] += 1
-            payload["task_bytes"] += len(pickle.dumps(light, protocol=5))
-            payload["order_bytes"] += len(pickle.dumps(own, protocol=5))
-            payload["whole_bytes"] += len(pickle.dumps(t, protocol=5))
+            payload["task_bytes"] += light_bytes
+            payload["order_bytes"] += own_bytes
+            payload["whole_bytes"] += light_bytes + own_bytes + sizeof(shared)
             in_flight += 1
             if payload["tasks"] % 8 == 0:
                 limit = in_flight_limit()
