@@ -7,22 +7,50 @@ compressed), the grid (``grid_start``, ``grid_n``, ``grid_step``), and in its
 metadata the atmospheric state (layer P, T, VMRs, columns, PWV_ref, surface state).
 Parameters ``min_nm``/``max_nm`` (default 348-2512 nm: 350-2500 nm plus a velocity
 margin for shifted and convolved simulation inputs) let tests build slices.
+
+Route of CH4/CO2/N2O beyond the pinned line lists (:mod:`engine.atmosphere.hitran_online`):
+``psg`` (the default, offline: the PSG transmittance scaled per site) or ``hitran_lbl``
+(lines fetched by ``telluric-rv data fetch-hitran``, chosen by ``data build
+--k-band-lines hitran_lbl``).  The route is the data directory's
+(``products/tellurics/k_band_route.json``); :func:`resolve_route` adds the fetched
+files' sha256 to the products' parameters, so their staleness keys (and thus their
+checksums and every simulation key) change with it.  The PSG products' parameters
+are those of before the route existed.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from engine.atmosphere.climate import read_kitt_peak_pwv
-from engine.atmosphere.synthesis import SPECIES, SYNTHESIS_SOURCES, AtmosphereSpec, synthesize
+from engine.atmosphere.hitran_online import KBandLines, k_band_lines, line_checksum_key, verify_lines
+from engine.atmosphere.synthesis import (
+    SPECIES,
+    SYNTHESIS_SOURCES,
+    AtmosphereSpec,
+    k_band_route_meta,
+    synthesize,
+)
+from engine.data.layout import DataDir
 from engine.data.products import BuildContext, Product
 from engine.data.store import save_arrays
 from engine.grid import NATIVE_STEP, LogGrid
 
-__all__ = ["TELLURIC_SITES", "build_telluric_state", "products", "telluric_product", "telluric_relpath"]
+__all__ = [
+    "TELLURIC_SITES",
+    "build_telluric_state",
+    "products",
+    "resolve_route",
+    "route_checksums",
+    "route_of",
+    "telluric_product",
+    "telluric_relpath",
+]
 
 TELLURIC_SITES = ("kitt_peak", "maunakea")
 #: 350-2500 nm plus about 1500 km/s of margin for the simulation's Doppler shifts and LSF wings
@@ -44,6 +72,15 @@ LIMITATIONS = (
     "no lines. No CO. Site profiles are MIPAS climatologies scaled to the site (Kitt Peak: "
     "measured monthly night-time surface P and T; Maunakea: the tropical climatology, the same "
     "for every month). Line mixing and non-Voigt line shapes are neglected."
+)
+#: the limitations of products built on the ``hitran_lbl`` route (CH4/CO2/N2O from fetched lines)
+LIMITATIONS_HITRAN_LBL = (
+    "CH4, CO2 beyond 1.8 um and N2O come from HITRANonline lines fetched by `data fetch-hitran` "
+    "(line by line at the site's layers over the fetched range; PSG outside it, isotopologues "
+    "without a TIPS table dropped). O3 has continua only (Chappuis/Huggins), no lines. No CO. Site "
+    "profiles are MIPAS climatologies scaled to the site (Kitt Peak: measured monthly night-time "
+    "surface P and T; Maunakea: the tropical climatology, the same for every month). Line mixing "
+    "(strong in the CO2 bands) and non-Voigt line shapes are neglected."
 )
 
 
@@ -72,8 +109,13 @@ def build_telluric_state(ctx: BuildContext) -> dict[str, Any]:
         n_layers=int(p.get("n_layers", 30)),
     )
     grid = LogGrid.covering(float(p["min_nm"]), float(p["max_nm"]), NATIVE_STEP)
+    k_band = None
+    if "k_band_lines" in p:
+        k_band = KBandLines.from_params(p["k_band_lines"])
+        # refuse files changed since they were fetched (HitranLinesError says how to fix)
+        verify_lines(ctx.data, k_band.ranges_nm, expected=k_band.sha256)
     t0 = time.perf_counter()
-    tau, meta = synthesize(ctx.data, spec, grid, report=ctx.report)
+    tau, meta = synthesize(ctx.data, spec, grid, report=ctx.report, k_band=k_band)
     meta = {
         **meta,
         "synthesis_seconds": round(time.perf_counter() - t0, 2),
@@ -87,7 +129,23 @@ def build_telluric_state(ctx: BuildContext) -> dict[str, Any]:
     arrays["grid_n"] = np.array(grid.n, dtype=np.int64)
     arrays["grid_step"] = np.array(grid.step, dtype=np.float64)
     save_arrays(ctx.output, arrays, meta)
-    return {k: v for k, v in meta.items() if k != "layers"} | {"layers_pwv_mm": meta["layers"]["pwv_mm"]}
+    route = k_band_route_meta(k_band)
+    return ({k: v for k, v in meta.items() if k != "layers"}
+            | {"layers_pwv_mm": meta["layers"]["pwv_mm"], "route": route})
+
+
+def resolve_route(product: Product, data: DataDir) -> Product:
+    """The telluric product as ``data`` builds it: on the PSG route as declared; on the
+    ``hitran_lbl`` route with the fetched lines' ranges and sha256 in its parameters."""
+    lines = k_band_lines(data)
+    if lines is None:
+        return product
+    return dataclasses.replace(
+        product,
+        params={**product.params, "k_band_lines": lines.to_params()},
+        limitations=LIMITATIONS_HITRAN_LBL,
+        resolve=None,
+    )
 
 
 def telluric_product(site: str, month: int) -> Product:
@@ -109,9 +167,31 @@ def telluric_product(site: str, month: int) -> Product:
         },
         description=f"zenith optical depth per species, {site}, month {month:02d}, 348-2512 nm, native grid",
         limitations=LIMITATIONS,
+        resolve=resolve_route,
     )
 
 
 def products() -> list[Product]:
     """The products this group builds: 2 sites x 12 months."""
     return [telluric_product(site, month) for site in TELLURIC_SITES for month in range(1, 13)]
+
+
+def route_of(status: Mapping[str, Any]) -> dict[str, Any]:
+    """The CH4/CO2/N2O route of a telluric product from its ``product_status``.
+
+    Sidecars written before the route existed carry none: those products are PSG's.
+    """
+    route = status.get("route")
+    if isinstance(route, Mapping) and "route" in route:
+        return dict(route)
+    return k_band_route_meta(None)
+
+
+def route_checksums(status: Mapping[str, Any]) -> dict[str, str]:
+    """``{hitran_lines/<species>/<lo>-<hi>nm: sha256}`` of the line files a product was built from."""
+    route = route_of(status) if str(status.get("id", "")).startswith("tellurics/") else {}
+    return {
+        line_checksum_key(s, *v["lbl_nm"]): str(v["sha256"])
+        for s, v in route.get("species", {}).items()
+        if v.get("route") == "hitran_lbl"
+    }

@@ -47,11 +47,13 @@ def read_psg(psg_dir: Path) -> dict[str, NDArray[np.float64]]:
 
 
 def psg_optical_depth(
-    psg_dir: Path, species: str, wavelength_nm: NDArray[np.float64], scale: float, *, min_nm: float = 0.0
+    psg_dir: Path, species: str, wavelength_nm: NDArray[np.float64], scale: float, *, min_nm: float = 0.0,
+    exclude_nm: tuple[float, float] | None = None,
 ) -> NDArray[np.float64]:
     """PSG zenith optical depth of ``species`` at vacuum wavelengths, times ``scale``.
 
-    Zero outside the file's range and below ``min_nm``.
+    Zero outside the file's range, below ``min_nm`` and inside ``exclude_nm``
+    (``[lo, hi)``: where the species comes from a line list instead).
     """
     table = read_psg(psg_dir)
     lam = table["wave_um"] * 1e3
@@ -59,5 +61,8 @@ def psg_optical_depth(
         tau = np.minimum(-np.log(np.clip(table[species], 0.0, 1.0)), TAU_MAX)
     x = np.log(np.asarray(wavelength_nm, dtype=np.float64))
     out = np.interp(x, np.log(lam), tau, left=0.0, right=0.0) * scale
-    out[np.asarray(wavelength_nm) < min_nm] = 0.0
+    w = np.asarray(wavelength_nm)
+    out[w < min_nm] = 0.0
+    if exclude_nm is not None:
+        out[(w >= exclude_nm[0]) & (w < exclude_nm[1])] = 0.0
     return out

@@ -31,7 +31,7 @@ from engine.atmosphere.products import telluric_product
 from engine.atmosphere.synthesis import SPECIES
 from engine.constants import C_KM_S
 from engine.data.layout import DataDir
-from engine.data.products import ProductError, product_status
+from engine.data.products import ProductError, product_status, resolve_product
 from engine.data.store import load_arrays, read_json
 from engine.grid import GridError, LogGrid
 
@@ -80,7 +80,7 @@ class TelluricState:
 
 
 def _built_path(data: DataDir, site: str, month: int) -> tuple[Any, dict[str, Any]]:
-    product = telluric_product(site, month)
+    product = resolve_product(telluric_product(site, month), data)  # the data directory's route
     st = product_status(product, data)
     path = data.product(product.relpath)
     if st["state"] == "built":

@@ -16,6 +16,11 @@ n2o     PSG 1.4-2.5 um (no N2O lines elsewhere in the sources; its bands below 1
         are negligible)
 o3      Chappuis and Huggins continua (its weak visible/NIR lines are not in the sources)
 ======  ==========================================================================
+
+The "HITRAN line-by-line" route (``k_band=`` :class:`~engine.atmosphere.hitran_online.KBandLines`,
+chosen by ``telluric-rv data build --k-band-lines hitran_lbl`` after ``data fetch-hitran``)
+replaces PSG for CH4, CO2 and N2O over the fetched range by their HITRANonline lines,
+synthesised like every other line list here; PSG stays outside that range.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from scipy.optimize import minimize_scalar
 
 from engine.atmosphere.continua import continuum_optical_depth, load_continua
 from engine.atmosphere.hitran import LineList, PartitionFunction, load_partition_function, parse_hitran
+from engine.atmosphere.hitran_online import KBandLines
 from engine.atmosphere.lbl import LBLOptions, line_optical_depth
 from engine.atmosphere.lsf import convolve_resolving_power
 from engine.atmosphere.profiles import (
@@ -40,7 +46,7 @@ from engine.atmosphere.profiles import (
     mipas_profile,
     site_profile,
 )
-from engine.atmosphere.psg import psg_optical_depth, read_psg
+from engine.atmosphere.psg import PSG_RANGE_NM, psg_optical_depth, read_psg
 from engine.atmosphere.sites import Site, get_site
 from engine.data.layout import DataDir
 from engine.grid import LogGrid
@@ -49,6 +55,7 @@ __all__ = [
     "LINE_SOURCES",
     "SPECIES",
     "AtmosphereSpec",
+    "k_band_route_meta",
     "site_layers",
     "species_lines",
     "synthesize",
@@ -235,6 +242,7 @@ def synthesize(
     species: tuple[str, ...] = SPECIES,
     line_sources: Mapping[str, tuple[tuple[str, str, float, float, str], ...]] | None = None,
     report: Callable[[float, str], None] | None = None,
+    k_band: KBandLines | None = None,
 ) -> tuple[dict[str, NDArray[np.float64]], dict[str, Any]]:
     """Zenith optical depth per species on ``grid`` and the atmospheric state.
 
@@ -252,6 +260,10 @@ def synthesize(
         Species to compute (others are zero).
     line_sources : mapping, optional
         Replaces :data:`LINE_SOURCES` (which line list serves which range).
+    k_band : KBandLines, optional
+        Fetched HITRANonline lines of CH4/CO2/N2O: each species is synthesised from
+        them over its range (added to ``line_sources``) and PSG only outside it.  The
+        caller has verified the files' sha256 (:func:`engine.atmosphere.hitran_online.verify_lines`).
 
     Returns
     -------
@@ -267,9 +279,17 @@ def synthesize(
     wl = grid.wavelength_nm()
     tau = {s: np.zeros(grid.n) for s in SPECIES}
     numin, numax = 1e7 / grid.max_nm - 30.0, 1e7 / grid.min_nm + 30.0
-    todo = [s for s in species if s in LINE_SOURCES]
+    sources = dict(line_sources or LINE_SOURCES)
+    if k_band is not None:
+        for s, extra in k_band.line_sources().items():
+            sources[s] = (*sources.get(s, ()), *extra)
+    todo = [s for s in species if s in sources]
+    no_tips: dict[str, int] = {}
     for i, s in enumerate(todo):
-        lines = species_lines(data, s, numin, numax, line_sources)
+        lines = species_lines(data, s, numin, numax, sources)
+        lines, dropped = _with_tips(lines, pf)
+        if dropped:
+            no_tips[s] = dropped
         if len(lines):
 
             def sub(f: float, m: str, i: int = i) -> None:
@@ -281,11 +301,13 @@ def synthesize(
         if s in species:
             tau[s] += v
     psg_scale: dict[str, float] = {}
-    if grid.max_nm > 1400.0 and any(s in species for s in PSG_SPECIES):
+    lbl = dict(k_band.ranges_nm) if k_band is not None else {}
+    psg_used = [s for s in PSG_SPECIES if s in species and not _covers(lbl.get(s), PSG_SPECIES[s], grid)]
+    if grid.max_nm > 1400.0 and psg_used:
         psg_scale = psg_calibration(data, layers, pf, opts)
-        for s, above in PSG_SPECIES.items():
-            if s in species:
-                tau[s] += psg_optical_depth(data.raw("psg_transmission"), s, wl, psg_scale[s], min_nm=above)
+        for s in psg_used:
+            tau[s] += psg_optical_depth(data.raw("psg_transmission"), s, wl, psg_scale[s],
+                                        min_nm=PSG_SPECIES[s], exclude_nm=lbl.get(s))
     rep(1.0, "synthesis done")
     site = get_site(spec.site)
     meta = {
@@ -297,9 +319,56 @@ def synthesize(
         "surface_pressure_hpa": float(layers.edges_hpa[0]),
         "layers": layers.to_meta(),
         "psg_column_scale": psg_scale,
+        "k_band_route": k_band_route_meta(k_band, species),
+        "lines_without_tips": no_tips,
         "lbl_options": {s: vars(o) for s, o in {**{s: LBLOptions() for s in LINE_SOURCES}, **opts}.items()},
     }
     return tau, meta
+
+
+def _covers(span: tuple[float, float] | None, onset_nm: float, grid: LogGrid) -> bool:
+    """Whether a line-list range covers every wavelength of ``grid`` where PSG would apply."""
+    if span is None:
+        return False
+    lo = max(onset_nm, grid.min_nm, PSG_RANGE_NM[0])
+    hi = min(grid.max_nm, PSG_RANGE_NM[1])
+    return hi <= lo or (span[0] <= lo and span[1] >= hi)
+
+
+def _with_tips(lines: LineList, pf: PartitionFunction) -> tuple[LineList, int]:
+    """The lines whose isotopologue has a TIPS table, and how many had none.
+
+    HITRANonline serves a few rare isotopologues (e.g. CO2 737, HITRAN id 2/12) that
+    the LBLRTM TIPS table lacks; their intensity cannot be moved to the layer
+    temperature, and they are dropped (the count goes to the product's metadata).
+    """
+    if len(lines) == 0:
+        return lines, 0
+    have = np.zeros(len(lines), dtype=bool)
+    for m, i in set(zip(lines.mol.tolist(), lines.iso.tolist(), strict=True)):
+        if (m, i) in pf.table:
+            have |= (lines.mol == m) & (lines.iso == i)
+    n_drop = int((~have).sum())
+    return (lines if n_drop == 0 else lines.select(have)), n_drop
+
+
+def k_band_route_meta(k_band: KBandLines | None, species: tuple[str, ...] = SPECIES) -> dict[str, Any]:
+    """Which route served CH4/CO2/N2O beyond the pinned line lists (for ``data status``).
+
+    ``{"route": "psg" | "hitran_lbl", "species": {s: {"route", "lbl_nm", "sha256"}}}``.
+    """
+    out: dict[str, Any] = {}
+    for s in PSG_SPECIES:
+        if s not in species:
+            continue
+        if k_band is not None and s in k_band.ranges_nm:
+            lo, hi = k_band.ranges_nm[s]
+            out[s] = {"route": "hitran_lbl", "lbl_nm": [lo, hi], "file": k_band.files[s],
+                      "sha256": k_band.sha256[s]}
+        else:
+            out[s] = {"route": "psg"}
+    routes = {v["route"] for v in out.values()}
+    return {"route": "hitran_lbl" if "hitran_lbl" in routes else "psg", "species": out}
 
 
 def _empty_lines() -> LineList:

@@ -16,6 +16,13 @@ file is not trusted blindly: :func:`require_product` (every read) and
 and modification time stay the same); a file that fails is moved aside to
 ``<file>.corrupt`` and reported missing, so ``data build`` rebuilds it.
 
+A product may depend on a choice recorded in the data directory (the telluric
+products' route for CH4/CO2/N2O beyond 1.8 um: PSG or fetched HITRAN lines): its
+``resolve(product, data)`` returns the product as configured there (other parameters, hence
+another staleness key), and every function here works on the resolved product.  A
+builder may return a ``route`` entry in its metadata (how the file was made), which
+``data status`` shows.
+
 Product groups (``--only``): ``tellurics``, ``stars``, ``sites``.  Each group's
 module exposes ``products() -> list[Product]``; :func:`all_products` collects them.
 """
@@ -48,6 +55,7 @@ __all__ = [
     "build_products",
     "product_status",
     "require_product",
+    "resolve_product",
     "source_status",
     "verify_product",
 ]
@@ -107,6 +115,9 @@ class Product:
         One line for ``data status``.
     limitations : str
         What the product lacks (reported by ``data status``).
+    resolve : callable, optional
+        Top-level function ``resolve(product, data) -> Product``: the product as the data
+        directory configures it (see the module docstring); ``None``: as declared.
     """
 
     id: str
@@ -117,6 +128,7 @@ class Product:
     params: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
     limitations: str = ""
+    resolve: Callable[[Product, DataDir], Product] | None = None
 
     def key(self) -> str:
         """Staleness key: source pins, parameters and the builder's identity."""
@@ -144,12 +156,18 @@ def all_products(only: Sequence[str] | None = None) -> list[Product]:
     return out
 
 
+def resolve_product(product: Product, data: DataDir) -> Product:
+    """The product as ``data`` configures it (``product.resolve``), else itself."""
+    return product if product.resolve is None else product.resolve(product, data)
+
+
 def _sidecar(path: Path) -> Path:
     return path.with_name(path.name + ".json")
 
 
 def product_status(product: Product, data: DataDir) -> dict[str, Any]:
     """State of one product: ``built``, ``stale`` or ``missing``, with its sidecar."""
+    product = resolve_product(product, data)
     path = data.product(product.relpath)
     side = _sidecar(path)
     info: dict[str, Any] = {
@@ -164,8 +182,10 @@ def product_status(product: Product, data: DataDir) -> dict[str, Any]:
         return {**info, "state": "missing"}
     meta = read_json(side)
     state = "built" if meta.get("key") == product.key() else "stale"
+    route = (meta.get("meta") or {}).get("route")
     return {
         **info,
+        **({"route": route} if route is not None else {}),
         "state": state,
         "sha256": meta.get("sha256"),
         "size_bytes": path.stat().st_size,
@@ -185,6 +205,7 @@ def verify_product(product: Product, data: DataDir) -> bool:
     product reads as ``missing`` and :func:`build_products` rebuilds it.  The hash is
     computed once per process per (size, modification time) of the file.
     """
+    product = resolve_product(product, data)
     path = data.product(product.relpath)
     side = _sidecar(path)
     try:
@@ -223,6 +244,7 @@ def source_status(source: Source, data: DataDir) -> dict[str, Any]:
 
 def require_product(product: Product, data: DataDir) -> Path:
     """Path of a built, current product, or :class:`ProductError` saying how to build it."""
+    product = resolve_product(product, data)
     st = product_status(product, data)
     if st["state"] != "built":
         raise ProductError(
@@ -291,6 +313,7 @@ def build_products(
     list of dict
         ``{"id", "sha256"}`` for each product built in this call.
     """
+    products = [resolve_product(p, data) for p in products]
     todo = [
         p
         for p in products

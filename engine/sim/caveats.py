@@ -11,6 +11,12 @@ that ratio exactly, so ``forward_model_mismatch`` carries no CH4/CO2/N2O mismatc
 and ``ccf_division_mismatch`` sees only their depth error.  A budget over such ranges
 says so in its warnings: the mismatch methods there measure the H2O, O2 and other
 species' mismatch, not these three.
+
+Products built on the HITRAN line-by-line route (``telluric-rv data fetch-hitran``;
+:mod:`engine.atmosphere.hitran_online`) synthesise those species from their lines at
+each site's layers over the fetched range: the result's data provenance then names
+the line files (``hitran_lines/<species>/<lo>-<hi>nm``), and the caveat is limited to
+what PSG still serves.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from engine.atmosphere.hitran_online import parse_line_checksum_key
 from engine.atmosphere.psg import PSG_RANGE_NM
 from engine.atmosphere.synthesis import PSG_SPECIES
 
@@ -27,10 +34,29 @@ __all__ = ["MISMATCH_METHODS", "dry_species_warnings", "psg_species_ranges"]
 MISMATCH_METHODS: tuple[str, ...] = ("ccf_division_mismatch", "forward_model_mismatch")
 
 
-def psg_species_ranges() -> dict[str, tuple[float, float]]:
-    """Vacuum nm range over which each species' optical depth is PSG's (scaled per site)."""
+def psg_species_ranges(data_checksums: Mapping[str, str] | None = None) -> dict[str, tuple[float, float]]:
+    """Vacuum nm range over which each species' optical depth is PSG's (scaled per site).
+
+    With ``data_checksums`` naming fetched HITRAN line files (``hitran_lines/...``),
+    their ranges are taken out: a species they cover entirely is absent; one covered
+    at one end keeps the rest; one covered in the middle keeps its whole range (the
+    caveat stays, conservatively).
+    """
     lo, hi = PSG_RANGE_NM
-    return {s: (max(lo, start), hi) for s, start in PSG_SPECIES.items()}
+    spans = {s: (max(lo, start), hi) for s, start in PSG_SPECIES.items()}
+    for key in data_checksums or {}:
+        parsed = parse_line_checksum_key(str(key))
+        if parsed is None or parsed[0] not in spans:
+            continue
+        s, a, b = parsed
+        p0, p1 = spans[s]
+        if a <= p0 and b >= p1:
+            del spans[s]
+        elif a <= p0 < b:
+            spans[s] = (b, p1)
+        elif a < p1 <= b:
+            spans[s] = (p0, a)
+    return spans
 
 
 def dry_species_warnings(config: Any, ranges: Sequence[Any], *,
@@ -64,7 +90,7 @@ def dry_species_warnings(config: Any, ranges: Sequence[Any], *,
         return ()
     if data_checksums is not None and not any(str(k).startswith("tellurics/") for k in data_checksums):
         return ()
-    spans = {s: r for s, r in psg_species_ranges().items() if s in config.species}
+    spans = {s: r for s, r in psg_species_ranges(data_checksums).items() if s in config.species}
     groups: dict[tuple[str, ...], list[str]] = {}
     for r in ranges:
         hit = tuple(s for s, (lo, hi) in spans.items() if r.max_nm > lo and r.min_nm < hi)

@@ -454,8 +454,11 @@ def data_checksums(config: SimulationConfig, data: DataDir) -> dict[str, str]:
 
     Products of the ``sites`` group and every product whose id names the star or
     one of the two sites are included; missing products are skipped (loading them
-    fails later with a message saying how to build them).
+    fails later with a message saying how to build them).  Telluric products built
+    from fetched HITRAN lines add those files (``hitran_lines/<species>/<range>``), so
+    the provenance names the route.
     """
+    from engine.atmosphere.products import route_checksums
     from engine.data.products import product_status
 
     out: dict[str, str] = {}
@@ -463,6 +466,7 @@ def data_checksums(config: SimulationConfig, data: DataDir) -> dict[str, str]:
         st = product_status(p, data)
         if st.get("state") == "built" and st.get("sha256"):
             out[p.id] = str(st["sha256"])
+            out.update(route_checksums(st))
     return out
 
 
