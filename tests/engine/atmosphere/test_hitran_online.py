@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from engine.atmosphere import hitran_online as ho
-from engine.atmosphere.hitran import LineList, PartitionFunction, parse_hitran
+from engine.atmosphere.hitran import PartitionFunction, parse_hitran
 from engine.atmosphere.lbl import LBLOptions, line_optical_depth
 from engine.atmosphere.products import route_checksums, telluric_product
 from engine.atmosphere.profiles import Layers
@@ -80,7 +80,8 @@ def test_fetch_writes_hapi_tables_and_a_checksum_manifest(fetched: DataDir, onli
     # a second fetch of one species keeps the others
     ho.fetch_hitran_lines(fetched, ["co2"], max_nm=2400.0)
     again = ho.read_manifest(fetched)
-    assert again["species"]["co2"]["max_nm"] == 2400.0 and again["species"]["ch4"] == manifest["species"]["ch4"]
+    assert again["species"]["co2"]["max_nm"] == 2400.0
+    assert again["species"]["ch4"] == manifest["species"]["ch4"]
 
 
 def test_offline_fetch_says_so_and_writes_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -225,10 +226,6 @@ def test_one_line_optical_depth_integral_is_strength_times_column(fetched: DataD
     assert peak_nu == pytest.approx(4340.0 + one.delta_air[0] * p, abs=nu[0] * grid.step)
 
 
-def _line_list_of(data: DataDir, species: str) -> LineList:
-    return parse_hitran(ho.folder(data) / f"{species.upper()}.data")
-
-
 @pytest.fixture()
 def route_data(source_data_dir, online: FakeHitranOnline) -> DataDir:  # type: ignore[no-untyped-def]
     """The pinned synthesis sources (linked) plus the fake fetched lines, HITRAN route chosen."""
@@ -278,7 +275,8 @@ def test_build_status_and_tampering_on_the_hitran_route(route_data: DataDir) -> 
     doc = json.loads(status("--json").stdout)
     kb = doc["k_band_lines"]
     assert kb["selected_route"] == "hitran_lbl"
-    assert {s: e["state"] for s, e in kb["species"].items()} == dict.fromkeys(("ch4", "co2", "n2o"), "verified")
+    states = {s: e["state"] for s, e in kb["species"].items()}
+    assert states == dict.fromkeys(("ch4", "co2", "n2o"), "verified")
     by_id = {p["id"]: p for p in doc["products"]}
     assert by_id["tellurics/kitt_peak/07"]["route"]["route"] == "hitran_lbl"  # the slice: stale, route shown
     assert by_id["tellurics/kitt_peak/01"]["state"] == "missing"
