@@ -303,3 +303,27 @@ def test_fake_table_matches_the_records_it_serves() -> None:
     m, i, nu, sw = K_BAND_LINES[0]
     path_text = record(m, i, nu, sw, delta_air=-0.0035, gamma_air=0.0712)
     assert path_text[35:40] == ".0712" and path_text[59:67] == "-.003500"
+
+
+def _hitran_org_reachable() -> bool:
+    import socket
+
+    try:
+        with socket.create_connection(("hitran.org", 443), timeout=3.0):
+            return True
+    except OSError:
+        return False
+
+
+@pytest.mark.hitran_online
+def test_real_fetch_from_hitranonline(tmp_path: Path) -> None:
+    """A real fetch of a narrow N2O window (skipped offline: no network here but the index)."""
+    if not _hitran_org_reachable():
+        pytest.skip("hitran.org is unreachable (offline): the real HITRANonline fetch is not tested")
+    data = DataDir(tmp_path / "data")
+    manifest = ho.fetch_hitran_lines(data, ["n2o"], min_nm=2200.0, max_nm=2210.0)
+    e = manifest["species"]["n2o"]
+    assert e["n_lines"] > 10
+    assert e["files"]["N2O.data"] == _sha(ho.folder(data) / "N2O.data")
+    lines = parse_hitran(ho.folder(data) / "N2O.data")
+    assert float(lines.nu.min()) >= 1e7 / 2210.0 - 1e-6 and float(lines.nu.max()) <= 1e7 / 2200.0 + 1e-6
