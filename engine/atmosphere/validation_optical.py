@@ -85,7 +85,7 @@ OPTICAL_BANDS: tuple[OpticalBand, ...] = (
 
 
 def read_molecfit_fits(path: Path) -> tuple[FloatArray, FloatArray]:
-    """A molecfit transmission (binary table, ``wave`` vacuum Angstrom, ``flux``) -> nm, T.
+    """A molecfit transmission (binary table, ``wave`` or ``lambda`` vacuum Angstrom, ``flux``) -> nm, T.
 
     The wavelengths are stored as float32 (a rounding of ~0.036 km/s at 760 nm, random
     from sample to sample); when they follow a uniform ln(lambda) step to within half
@@ -95,7 +95,7 @@ def read_molecfit_fits(path: Path) -> tuple[FloatArray, FloatArray]:
 
     with fits.open(path) as hdul:
         table = hdul["SPECTRUM"].data if "SPECTRUM" in hdul else hdul[1].data
-        wave = np.asarray(table["wave"], dtype=np.float64)
+        wave = np.asarray(table["wave" if "wave" in table.names else "lambda"], dtype=np.float64)
         flux = np.asarray(table["flux"], dtype=np.float64)
     order = np.argsort(wave)
     wave, flux = wave[order], flux[order]
