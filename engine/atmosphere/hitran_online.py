@@ -145,9 +145,15 @@ def read_manifest(data: DataDir) -> dict[str, Any]:
     return dict(doc)
 
 
-def _hapi() -> Any:
-    with contextlib.redirect_stdout(sys.stderr):  # HAPI prints a banner on import
-        import hapi
+def _hapi(species: str) -> Any:
+    try:
+        with contextlib.redirect_stdout(sys.stderr):  # HAPI prints a banner on import
+            import hapi
+    except ImportError as exc:
+        raise HitranFetchError(
+            species, f"HAPI is not installed ({exc}); install it with `pip install 'telluric-rv[hitran]'` "
+            "(hitran-api==1.2.2.0)"
+        ) from exc
     return hapi
 
 
@@ -192,7 +198,7 @@ def fetch_hitran_lines(
         raise ValueError(f"need 0 < min_nm < max_nm, got min_nm={min_nm}, max_nm={max_nm}")
     dest = folder(data)
     dest.mkdir(parents=True, exist_ok=True)
-    hapi = _hapi()
+    hapi = _hapi(",".join(todo))
     manifest = read_manifest(data)
     for i, s in enumerate(todo):
         lo_nm = max(float(min_nm), _psg_onset_nm(s))

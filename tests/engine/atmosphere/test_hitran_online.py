@@ -12,6 +12,7 @@ import hashlib
 import importlib
 import json
 import math
+import sys
 import urllib.error
 from pathlib import Path
 
@@ -327,3 +328,9 @@ def test_real_fetch_from_hitranonline(tmp_path: Path) -> None:
     assert e["files"]["N2O.data"] == _sha(ho.folder(data) / "N2O.data")
     lines = parse_hitran(ho.folder(data) / "N2O.data")
     assert float(lines.nu.min()) >= 1e7 / 2210.0 - 1e-6 and float(lines.nu.max()) <= 1e7 / 2200.0 + 1e-6
+
+
+def test_fetch_without_hapi_says_how_to_install_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "hapi", None)  # `import hapi` raises ImportError
+    with pytest.raises(ho.HitranFetchError, match=r"pip install 'telluric-rv\[hitran\]'"):
+        ho.fetch_hitran_lines(DataDir(tmp_path / "d"), ["n2o"])
