@@ -319,10 +319,11 @@ def synthesize(
         "surface_pressure_hpa": float(layers.edges_hpa[0]),
         "layers": layers.to_meta(),
         "psg_column_scale": psg_scale,
-        "k_band_route": k_band_route_meta(k_band, species),
-        "lines_without_tips": no_tips,
         "lbl_options": {s: vars(o) for s, o in {**{s: LBLOptions() for s in LINE_SOURCES}, **opts}.items()},
     }
+    if k_band is not None or no_tips:  # PSG-route products stay byte-identical to those built before
+        meta["k_band_route"] = k_band_route_meta(k_band, species)
+        meta["lines_without_tips"] = no_tips
     return tau, meta
 
 

@@ -188,10 +188,12 @@ def _inputs_html(results: Mapping[str, Any], data: DataDir, options: StudyOption
               _html_table(src_rows, ["id", "distribution", "file", "sha256", "state", "citation"])]
     prod_rows = []
     for p in all_products():
-        st = product_status(p, data)
-        prod_rows.append([p.id, st["state"], str(st.get("sha256") or ""), ", ".join(p.sources)])
-        if p.limitations:
-            lims.setdefault(p.limitations, []).append(f"product {p.id}")
+        st = product_status(p, data)  # the data directory's route (PSG or HITRAN line by line)
+        route = st.get("route", {}).get("route") if isinstance(st.get("route"), dict) else None
+        used = ", ".join(p.sources) + (f"; CH4/CO2/N2O route {route}" if route else "")
+        prod_rows.append([p.id, st["state"], str(st.get("sha256") or ""), used])
+        if st["limitations"]:
+            lims.setdefault(st["limitations"], []).append(f"product {p.id}")
     parts += ["<h3>Data products</h3>", _html_table(prod_rows, ["id", "state", "sha256", "sources"])]
     for star, res in results.items():
         for w in res.warnings:

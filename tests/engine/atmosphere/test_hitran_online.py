@@ -243,7 +243,8 @@ def test_synthesis_on_the_hitran_route_uses_the_lines_not_psg(route_data: DataDi
     dry = ("ch4", "co2", "n2o")
     tau, meta = synthesize(route_data, spec, grid, species=dry, k_band=lines)
     psg, meta_psg = synthesize(route_data, spec, grid, species=dry)
-    assert meta["k_band_route"]["route"] == "hitran_lbl" and meta_psg["k_band_route"]["route"] == "psg"
+    assert meta["k_band_route"]["route"] == "hitran_lbl" and "k_band_route" not in meta_psg
+    assert meta["lines_without_tips"] == {}
     assert meta["psg_column_scale"] == {}  # the lines cover PSG's range: no PSG at all
     wl = grid.wavelength_nm()
     for s, (nu0, _) in {"ch4": (4340.0, 0), "co2": (4345.0, 0), "n2o": (4343.0, 0)}.items():
