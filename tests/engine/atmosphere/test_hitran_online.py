@@ -24,8 +24,9 @@ from engine.atmosphere.hitran import PartitionFunction, parse_hitran
 from engine.atmosphere.lbl import LBLOptions, line_optical_depth
 from engine.atmosphere.products import route_checksums, telluric_product
 from engine.atmosphere.profiles import Layers
+from engine.atmosphere.state import load_telluric_state
 from engine.atmosphere.synthesis import SYNTHESIS_SOURCES, AtmosphereSpec, k_band_route_meta, synthesize
-from engine.data import DataDir, build_products, product_status
+from engine.data import DataDir, ProductError, build_products, product_status
 from engine.data.products import resolve_product
 from engine.data.store import write_json_atomic
 from engine.grid import LogGrid
@@ -267,6 +268,11 @@ def test_build_status_and_tampering_on_the_hitran_route(route_data: DataDir) -> 
     st = product_status(prod, route_data)
     assert st["state"] == "built" and st["route"]["route"] == "hitran_lbl"
     assert st["route"]["species"]["ch4"]["sha256"] == _sha(ho.folder(route_data) / "CH4.data")
+    # the simulations' read path finds the product of the data directory's route
+    state = load_telluric_state(route_data, "kitt_peak", 7)
+    assert state.meta["k_band_route"]["species"]["n2o"]["route"] == "hitran_lbl"
+    wl = state.grid.wavelength_nm()
+    assert abs(wl[int(np.argmax(state.tau["n2o"]))] - 1e7 / 4343.0) < 0.02
     env = {"TELLURIC_RV_DATA": str(route_data.root), "PATH": "/usr/bin:/bin", "HOME": str(route_data.root)}
     repo = Path(__file__).resolve().parents[3]
 
@@ -295,6 +301,8 @@ def test_build_status_and_tampering_on_the_hitran_route(route_data: DataDir) -> 
     # back to PSG: the product is stale, then rebuilt on the PSG route with another checksum
     ho.select_route(route_data, "psg")
     assert product_status(prod, route_data)["state"] == "stale"
+    with pytest.raises(ProductError, match="data build --only tellurics"):
+        load_telluric_state(route_data, "kitt_peak", 7)  # built on the other route: not used
     build_products([prod], route_data)
     back = product_status(prod, route_data)
     assert back["route"]["route"] == "psg" and back["sha256"] != st["sha256"]
