@@ -19,6 +19,15 @@ pytest.importorskip("hapi")
 REPO = Path(__file__).resolve().parents[2]
 
 
+def _use_data_dir(monkeypatch: pytest.MonkeyPatch, path: Path) -> None:
+    """Point the in-process CLI at ``path`` (the module's own name too: another test may have
+    imported ``data_cmd`` while ``service.config.get_data_dir`` was patched)."""
+    import service.cli.data_cmd as cmd
+
+    monkeypatch.setenv("TELLURIC_RV_DATA", str(path))
+    monkeypatch.setattr(cmd, "get_data_dir", lambda: DataDir(path))
+
+
 def _cli(*args: str, data: Path) -> subprocess.CompletedProcess[str]:
     env = {"TELLURIC_RV_DATA": str(data), "PATH": "/usr/bin:/bin", "HOME": str(data)}
     return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True,
@@ -29,7 +38,7 @@ def test_fetch_hitran_prints_the_checksums_then_build_selects_the_route(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.setattr(importlib.import_module("hapi.hapi").urllib2, "urlopen", FakeHitranOnline())
-    monkeypatch.setenv("TELLURIC_RV_DATA", str(tmp_path))
+    _use_data_dir(monkeypatch, tmp_path)
     assert main(["data", "fetch-hitran", "--species", "ch4,n2o", "--max-nm", "2500"]) == 0
     out = capsys.readouterr().out
     manifest = ho.read_manifest(DataDir(tmp_path))["species"]
@@ -48,7 +57,7 @@ def test_fetch_hitran_offline_exits_3_with_the_reason(tmp_path: Path, monkeypatc
         raise urllib.error.URLError("Network is unreachable")
 
     monkeypatch.setattr(importlib.import_module("hapi.hapi").urllib2, "urlopen", refuse)
-    monkeypatch.setenv("TELLURIC_RV_DATA", str(tmp_path))
+    _use_data_dir(monkeypatch, tmp_path)
     assert main(["data", "fetch-hitran", "--species", "co2"]) == 3
     err = capsys.readouterr().err
     assert "could not fetch the HITRAN lines of CO2" in err and "PSG route" in err
