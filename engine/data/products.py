@@ -16,8 +16,10 @@ file is not trusted blindly: :func:`require_product` (every read) and
 and modification time stay the same); a file that fails is moved aside to
 ``<file>.corrupt`` and reported missing, so ``data build`` rebuilds it.
 
-Product groups (``--only``): ``tellurics``, ``stars``, ``sites``.  Each group's
-module exposes ``products() -> list[Product]``; :func:`all_products` collects them.
+Product groups (``--only``): ``tellurics``, ``stars``, ``sites``, and ``phoenix``
+(PHOENIX-ACES star spectra, downloaded: one of :data:`ONLINE_GROUPS`, which ``data
+build`` builds only when named).  Each group's module exposes ``products() ->
+list[Product]``; :func:`all_products` collects them.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from engine.data.store import atomic_path, read_json, sha256_file, write_json_at
 
 __all__ = [
     "GROUPS",
+    "ONLINE_GROUPS",
     "BuildContext",
     "Product",
     "ProductError",
@@ -56,7 +59,11 @@ GROUPS: dict[str, str] = {
     "tellurics": "engine.atmosphere.products",
     "stars": "engine.stars.products",
     "sites": "engine.atmosphere.climate_products",
+    "phoenix": "engine.stars.phoenix_products",
 }
+#: groups whose builders download (no pinned archive): built when asked for by name
+#: (``data build --only phoenix``) or by a configuration that reads them, never by default
+ONLINE_GROUPS: tuple[str, ...] = ("phoenix",)
 
 #: progress(product_id, fraction 0..1, message)
 Progress = Callable[[str, float, str], None]
@@ -107,6 +114,9 @@ class Product:
         One line for ``data status``.
     limitations : str
         What the product lacks (reported by ``data status``).
+    options : dict
+        Execution options the builder also receives in ``ctx.params`` (a download
+        mirror, a timeout) that never change what it writes: not part of the key.
     """
 
     id: str
@@ -117,6 +127,7 @@ class Product:
     params: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
     limitations: str = ""
+    options: Mapping[str, Any] = field(default_factory=dict)
 
     def key(self) -> str:
         """Staleness key: source pins, parameters and the builder's identity."""
@@ -250,7 +261,7 @@ def _run_builder(product: Product, data: DataDir, queue: Any | None) -> dict[str
     final = data.product(product.relpath)
     t0 = time.perf_counter()
     with atomic_path(final, suffix=final.suffix) as tmp:
-        ctx = BuildContext(data=data, output=tmp, params=dict(product.params), report=report)
+        ctx = BuildContext(data=data, output=tmp, params={**product.options, **product.params}, report=report)
         meta = dict(product.builder(ctx) or {})
         if not tmp.exists() or tmp.stat().st_size == 0:
             raise ProductError(product.id, f"builder {product.builder.__qualname__} wrote no output")

@@ -25,6 +25,7 @@ __all__ = [
     "AIRMASS_MODELS",
     "COVERAGE_FIELDS",
     "METHODS",
+    "STAR_SOURCES",
     "ConfigError",
     "ConfigFields",
     "SimulationConfig",
@@ -42,6 +43,10 @@ METHODS: tuple[str, ...] = (
 #: Nights models: ``"transit_spread"`` (seeded, analytic, any site) or
 #: ``"astropy"`` (real airmass and barycentric correction for target coordinates).
 AIRMASS_MODELS: tuple[str, ...] = ("transit_spread", "astropy")
+
+#: Where the stellar spectrum comes from: ``"synthesis"`` (the built SME presets, the
+#: default) or ``"phoenix"`` (PHOENIX-ACES HiRes, fetched once: docs/stars.md).
+STAR_SOURCES: tuple[str, ...] = ("synthesis", "phoenix")
 
 TELLURIC_WEIGHTINGS: tuple[str, ...] = ("none", "T", "T2")
 RMS_ABOUT: tuple[str, ...] = ("mean", "zero")
@@ -103,6 +108,7 @@ class ConfigFields(TypedDict, total=False):
     rms_about: str
     species: tuple[str, ...]
     order_edges_nm: tuple[float, ...] | None
+    star_source: str
 
 
 @dataclass(frozen=True)
@@ -184,6 +190,11 @@ class SimulationConfig:
     rms_about : str
         ``"mean"``: RMS about the nightly mean (a constant offset is degenerate with the
         systemic velocity, so it is not an RV error); ``"zero"``: about the injected RV.
+    star_source : str
+        One of :data:`STAR_SOURCES`: the stellar spectrum of ``star`` from the SME
+        synthesis (``"synthesis"``, the default) or from PHOENIX-ACES HiRes interpolated
+        at the preset's parameters (``"phoenix"``).  Absent from :meth:`physics` at its
+        default, so the keys of synthesis configurations are those of before the field.
     """
 
     star: str = "M2V"
@@ -217,6 +228,7 @@ class SimulationConfig:
     rms_about: str = "mean"
     species: tuple[str, ...] = field(default=("h2o", "ch4", "co2", "n2o", "o2", "o3"))
     order_edges_nm: tuple[float, ...] | None = None
+    star_source: str = "synthesis"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -258,6 +270,7 @@ class SimulationConfig:
         need(0.3 <= self.ccf_window_km_s <= 50.0, "ccf_window_km_s", "must be in [0.3, 50] km/s")
         need(self.rms_about in RMS_ABOUT, "rms_about", f"choose one of {list(RMS_ABOUT)}")
         need(len(self.species) > 0, "species", "name at least one species")
+        need(self.star_source in STAR_SOURCES, "star_source", f"choose one of {list(STAR_SOURCES)}")
         if self.order_edges_nm is not None:
             e = self.order_edges_nm
             need(len(e) == self.n_orders + 1, "order_edges_nm", "give n_orders + 1 edges")
@@ -287,6 +300,8 @@ class SimulationConfig:
                 if v is None:  # absent when unset: keys of geometric-order configurations are unchanged
                     continue
                 v = [_round_sig(x) for x in v]
+            elif f.name == "star_source" and v == "synthesis":
+                continue  # absent at the default: keys of synthesis configurations are unchanged
             elif isinstance(v, float):
                 v = _round_sig(v)
             elif isinstance(v, tuple):

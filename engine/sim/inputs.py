@@ -441,12 +441,16 @@ def inputs_from_spectra(
 
 
 def required_products(config: SimulationConfig) -> list[Product]:
-    """The data products a configuration reads: the site climatology and every
-    telluric/star product of its star, true site and mismatch site."""
+    """The data products a configuration reads: the site climatology, every telluric
+    product of its true and mismatch sites, and its star's product for its
+    ``star_source`` (:func:`engine.sim.star_sources.star_product_of`)."""
     from engine.data.products import all_products
+    from engine.sim.star_sources import star_product_of
 
     tokens = {config.site, config.mismatch_site, config.star}
-    return [p for p in all_products() if p.group == "sites" or set(p.id.split("/")) & tokens]
+    star = star_product_of(config).id
+    return [p for p in all_products() if p.group == "sites" or p.id == star
+            or (p.group not in ("stars", "phoenix") and set(p.id.split("/")) & tokens)]
 
 
 def data_checksums(config: SimulationConfig, data: DataDir) -> dict[str, str]:
@@ -512,9 +516,9 @@ def load_inputs(config: SimulationConfig, data: DataDir, *, min_nm: float | None
                 max_nm: float | None = None) -> SimulationInputs:
     """Read the inputs of a configuration from the built data products.
 
-    Reads the star (``engine.stars.load_star``), twelve monthly telluric states of
-    both sites (``engine.atmosphere.load_telluric_state``) and the PWV climatology of
-    the true site (``engine.atmosphere.load_pwv_climatology``), over the simulated
+    Reads the star (``engine.stars.load_star``, the product of ``config.star_source``),
+    twelve monthly telluric states of both sites (``engine.atmosphere.load_telluric_state``)
+    and the PWV climatology of the true site (``engine.atmosphere.load_pwv_climatology``), over the simulated
     range plus the velocity margins of :func:`input_margin_km_s`.
 
     Raises
@@ -527,9 +531,10 @@ def load_inputs(config: SimulationConfig, data: DataDir, *, min_nm: float | None
 
     lo, hi = _with_margin(config, config.min_nm if min_nm is None else min_nm,
                           config.max_nm if max_nm is None else max_nm)
+    from engine.sim.star_sources import star_product_of
     from engine.stars.presets import get_star
 
-    star = load_star(data, get_star(config.star), min_nm=lo, max_nm=hi)
+    star = load_star(data, get_star(config.star), min_nm=lo, max_nm=hi, product=star_product_of(config))
     true = _site_templates(data, config.site, lo, hi, config.species)
     mism = _site_templates(data, config.mismatch_site, lo, hi, config.species)
     clim = load_pwv_climatology(data, config.site)

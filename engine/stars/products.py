@@ -33,11 +33,13 @@ from engine.stars.spectrum import StellarSpectrum, finalise
 from engine.stars.synthesis import Progress, SynthesisSettings, synthesize
 
 __all__ = [
+    "CONTINUUM_PARAMS",
     "LINEMAKE_DIR",
     "MARCS_DIR",
     "SEGMENT_DIR",
     "SME_HOME_DIR",
     "build_star",
+    "continuum_options_of",
     "load_star",
     "products",
     "star_product",
@@ -62,6 +64,9 @@ PRESET_SYNTHESIS: dict[str, dict[str, Any]] = {"G2V": {"line_files": list(HOT_ST
 DEFAULT_MIN_NM = 348.0
 DEFAULT_MAX_NM = 2510.0
 _EDGE_PAD = 2e-4  # ln(lambda) synthesised beyond each end (60 km/s) for kernel and fit edges
+#: the continuum fit's parameters of every star product (synthesis and PHOENIX: one rule)
+CONTINUUM_PARAMS: dict[str, Any] = {"continuum_breaks_nm": (364.7, 820.6, 1458.8),
+                                    "continuum_envelope_quantile": 0.9}
 
 
 def _pins() -> dict[str, str]:
@@ -120,11 +125,7 @@ def build_star(ctx: BuildContext) -> dict[str, Any]:
         limb_darkening=float(p.get("limb_darkening", base.limb_darkening)),
     )
     settings = SynthesisSettings.from_params(p.get("synthesis", {}))
-    options: ContinuumOptions = {}
-    if "continuum_breaks_nm" in p:
-        options["breaks_nm"] = tuple(float(b) for b in p["continuum_breaks_nm"])
-    if "continuum_envelope_quantile" in p:
-        options["envelope_quantile"] = float(p["continuum_envelope_quantile"])
+    options = continuum_options_of(p)
     spec, true = synthesize_star(
         ctx.data, preset, float(p["min_nm"]), float(p["max_nm"]), workers=int(p.get("workers", 2)),
         settings=settings, normalisation=str(p.get("normalisation", "blackbody_powerlaw")),
@@ -143,6 +144,16 @@ def build_star(ctx: BuildContext) -> dict[str, Any]:
             "atmosphere": spec.meta.get("atmosphere"), "normalisation": spec.meta.get("normalisation")}
 
 
+def continuum_options_of(params: Mapping[str, Any]) -> ContinuumOptions:
+    """The :class:`~engine.stars.normalize.ContinuumOptions` a product's parameters set."""
+    options: ContinuumOptions = {}
+    if "continuum_breaks_nm" in params:
+        options["breaks_nm"] = tuple(float(b) for b in params["continuum_breaks_nm"])
+    if "continuum_envelope_quantile" in params:
+        options["envelope_quantile"] = float(params["continuum_envelope_quantile"])
+    return options
+
+
 def star_product(star_id: str, **params: Any) -> Product:
     """The product of one preset, with optional parameter overrides."""
     preset = get_star(star_id)
@@ -150,8 +161,7 @@ def star_product(star_id: str, **params: Any) -> Product:
         id=f"stars/{star_id}", group="stars", relpath=f"stars/{star_id}.npz", sources=_SOURCES,
         builder=build_star,
         params={"star": star_id, "min_nm": DEFAULT_MIN_NM, "max_nm": DEFAULT_MAX_NM, "workers": 2,
-                "normalisation": "blackbody_powerlaw", "continuum_breaks_nm": [364.7, 820.6, 1458.8],
-                "continuum_envelope_quantile": 0.9,
+                "normalisation": "blackbody_powerlaw", **CONTINUUM_PARAMS,
                 "synthesis": PRESET_SYNTHESIS.get(star_id, {}),
                 **params},
         description=(f"{preset.description}: SME/MARCS/linemake synthesis, Teff {preset.teff_k:g} K, "

@@ -22,7 +22,8 @@ import numpy as np
 
 from engine.data.layout import DataDir
 from engine.grid import NATIVE_STEP, LogGrid
-from engine.stars.phoenix import PHOENIX_URL, PhoenixGrid
+from engine.stars.normalize import ContinuumOptions
+from engine.stars.phoenix import PHOENIX_URL, PhoenixError, PhoenixGrid
 from engine.stars.presets import StarPreset
 from engine.stars.spectrum import StellarSpectrum, finalise
 from engine.stars.synthesis import SynthesisSettings
@@ -66,23 +67,42 @@ class SynthesisSource:
 
 @dataclass(frozen=True)
 class PhoenixSource:
-    """PHOENIX-ACES HiRes, interpolated in (Teff, log g, [M/H]) (see :mod:`engine.stars.phoenix`)."""
+    """PHOENIX-ACES HiRes, interpolated in (Teff, log g, [M/H]) (see :mod:`engine.stars.phoenix`).
+
+    The output covers ``[min_nm, max_nm]`` cut to the grid's wavelengths less a margin
+    (``_PAD`` in ln lambda, 60 km/s) on each side, so the rotation kernel sees real data
+    at the edges.  ``continuum_options`` tune :func:`engine.stars.normalize.fit_continuum`
+    exactly as for the synthesised presets.
+
+    Raises
+    ------
+    PhoenixError
+        A file could not be downloaded (offline, wrong mirror), failed its checksum
+        (:class:`~engine.stars.phoenix.PhoenixChecksumError`), or the range lies outside
+        the grid.
+    """
 
     cache_dir: Path
     base_url: str = PHOENIX_URL
     normalisation: str = "blackbody_powerlaw"
     step: float = 2e-6
     name: str = "phoenix"
+    continuum_options: ContinuumOptions | None = None
+    timeout_s: float = 60.0
 
     def spectrum(self, preset: StarPreset, min_nm: float, max_nm: float, *,
                  progress: Progress | None = None) -> StellarSpectrum:
-        grid = PhoenixGrid(self.cache_dir, self.base_url)
-        lo, hi = min_nm * np.exp(-_PAD), max_nm * np.exp(_PAD)
+        grid = PhoenixGrid(self.cache_dir, self.base_url, timeout_s=self.timeout_s)
         wave = grid.wavelength_nm()
-        lo, hi = max(lo, wave[0]), min(hi, wave[-1])
+        out_lo, out_hi = max(min_nm, wave[0] * np.exp(_PAD)), min(max_nm, wave[-1] * np.exp(-_PAD))
+        if not out_lo < out_hi:
+            raise PhoenixError(f"{min_nm}-{max_nm} nm lies outside the PHOENIX wavelengths "
+                               f"{wave[0]:.1f}-{wave[-1]:.1f} nm (less {_PAD:g} in ln lambda per side)")
+        lo, hi = max(out_lo * np.exp(-_PAD), wave[0]), min(out_hi * np.exp(_PAD), wave[-1])
         g, flux = grid.spectrum(preset.teff_k, preset.logg, preset.mh, lo, hi, step=self.step)
-        return finalise(g, flux, preset, normalisation=self.normalisation, out_min_nm=min_nm,
-                        out_max_nm=max_nm, meta={"source": "phoenix", "base_url": self.base_url})
+        return finalise(g, flux, preset, normalisation=self.normalisation, out_min_nm=out_lo,
+                        out_max_nm=out_hi, continuum_options=self.continuum_options,
+                        meta={"source": "phoenix", "base_url": self.base_url})
 
 
 @dataclass(frozen=True)
