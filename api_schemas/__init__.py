@@ -11,6 +11,7 @@ from api_schemas._base import (
     RangePresetId,
     SiteId,
     StarId,
+    StarSource,
     StrictModel,
 )
 from api_schemas.analysis import (
@@ -75,6 +76,7 @@ __all__ = [
     "SiteOut",
     "StarId",
     "StarOut",
+    "StarSource",
     "StrictModel",
     "SweepAxes",
     "SweepOut",

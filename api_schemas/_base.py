@@ -6,7 +6,8 @@ from enum import StrEnum
 
 from pydantic import BaseModel, ConfigDict
 
-__all__ = ["BandId", "InstrumentId", "JobState", "Method", "RangePresetId", "SiteId", "StarId", "StrictModel"]
+__all__ = ["BandId", "InstrumentId", "JobState", "Method", "RangePresetId", "SiteId", "StarId", "StarSource",
+           "StrictModel"]
 
 
 class StrictModel(BaseModel):
@@ -30,6 +31,13 @@ class StarId(StrEnum):
 
     M2V = "M2V"
     G2V = "G2V"
+
+
+class StarSource(StrEnum):
+    """Where the star's spectrum comes from (``engine.sim.config.STAR_SOURCES``, docs/stars.md)."""
+
+    synthesis = "synthesis"
+    phoenix = "phoenix"
 
 
 class SiteId(StrEnum):

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Self
 
 from pydantic import ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from api_schemas._base import Method, RangePresetId, SiteId, StarId, StrictModel
+from api_schemas._base import Method, RangePresetId, SiteId, StarId, StarSource, StrictModel
 from api_schemas.analysis import UncertaintyOut, UncertaintyRequest
 from api_schemas.trade import ExposureSpec
 
@@ -193,6 +193,12 @@ class BudgetRequest(StrictModel):
     )
 
     star: StarId = Field(default=StarId.M2V, description="stellar preset (GET /v1/stars)")
+    star_source: StarSource = Field(
+        default=StarSource.synthesis,
+        description="the star's spectrum: 'synthesis' (the built SME presets) or 'phoenix' (PHOENIX-ACES "
+        "HiRes at the preset's Teff, log g, [M/H], fetched once by the server; 503 naming star_source "
+        "when the PHOENIX server cannot be reached)",
+    )
     site: SiteId = Field(default=SiteId.kitt_peak, description="true atmosphere's site (GET /v1/sites)")
     mismatch_site: SiteId = Field(
         default=SiteId.maunakea, description="site of the mismatched ('K-profile') telluric templates"

@@ -117,6 +117,7 @@ def _config(request: BudgetRequest) -> SimulationConfig:
 
     kwargs: dict[str, Any] = dict(
         star=request.star.value,
+        star_source=request.star_source.value,
         site=request.site.value,
         mismatch_site=request.mismatch_site.value,
         resolving_power=float(request.resolving_power),

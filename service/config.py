@@ -2,7 +2,7 @@
 
 The one place where the environment is read (``TELLURIC_RV_DATA``, ``TELLURIC_RV_WORKERS``,
 ``TELLURIC_RV_API_TOKEN``, ``TELLURIC_RV_JOB_RETENTION_DAYS``, ``TELLURIC_RV_CACHE_MAX_GB``,
-``TELLURIC_RV_SCHEDULER``).
+``TELLURIC_RV_SCHEDULER``, ``TELLURIC_RV_PHOENIX_URL``).
 
 Resolved from the environment only in :meth:`ServiceSettings.from_env` (the engine never
 reads the environment); tests build settings explicitly.
@@ -23,6 +23,7 @@ __all__ = [
     "ENV_CACHE_MAX_GB",
     "ENV_DATA",
     "ENV_JOB_RETENTION_DAYS",
+    "ENV_PHOENIX_URL",
     "ENV_REFERENCE",
     "ENV_SCHEDULER",
     "ENV_TOKEN",
@@ -31,6 +32,7 @@ __all__ = [
     "ServiceSettings",
     "default_data_root",
     "get_data_dir",
+    "phoenix_url",
     "reference_data_root",
     "require_reference_data",
 ]
@@ -43,6 +45,8 @@ ENV_CACHE_MAX_GB = "TELLURIC_RV_CACHE_MAX_GB"
 #: folder of the published reference spectra the validation compares against (docs/validation.md)
 ENV_REFERENCE = "TELLURIC_RV_REFERENCE_DATA"
 ENV_SCHEDULER = "TELLURIC_RV_SCHEDULER"
+#: root of a PHOENIX-ACES server or mirror holding ``HiResFITS/`` (https://, http:// or file://)
+ENV_PHOENIX_URL = "TELLURIC_RV_PHOENIX_URL"
 
 
 def default_data_root(environ: Mapping[str, str] | None = None) -> Path:
@@ -71,6 +75,18 @@ def require_reference_data(folder: str = "") -> Path:
         raise LookupError("set TELLURIC_RV_REFERENCE_DATA to the folder of published reference spectra "
                           "(docs/validation.md lists its files and their origins)")
     return root / folder
+
+
+def phoenix_url(environ: Mapping[str, str] | None = None) -> str:
+    """``$TELLURIC_RV_PHOENIX_URL``, else the official PHOENIX server (docs/stars.md).
+
+    A mirror is any root holding the server's ``HiResFITS/`` layout: another web server,
+    ``http://localhost:8080`` serving a local copy, or ``file:///path/to/phoenix``.
+    """
+    from engine.stars.phoenix import PHOENIX_URL
+
+    env = os.environ if environ is None else environ
+    return (env.get(ENV_PHOENIX_URL) or "").strip().rstrip("/") or PHOENIX_URL
 
 
 @lru_cache(maxsize=1)
@@ -136,6 +152,11 @@ class ServiceSettings:
         Where the per-order tasks of a simulation run (``TELLURIC_RV_SCHEDULER``): unset,
         in the job's worker process; a Dask scheduler address (``tcp://host:8786``) or
         ``local`` (a ``distributed.LocalCluster`` per simulation), see docs/scaling.md.
+    phoenix_url : str
+        Where ``star_source="phoenix"`` fetches its spectra (``TELLURIC_RV_PHOENIX_URL``;
+        default the official server): once per preset, into the data directory.
+    phoenix_timeout_s : float
+        Network timeout of each PHOENIX request (an unreachable server answers 503 after it).
     """
 
     data_root: Path
@@ -151,6 +172,8 @@ class ServiceSettings:
     body_timeout_s: float | None = 10.0
     queue_retry_after_s: int = 30
     scheduler: str | None = None
+    phoenix_url: str = field(default_factory=lambda: phoenix_url({}))
+    phoenix_timeout_s: float = 20.0
 
     @property
     def job_db_path(self) -> Path:
@@ -160,7 +183,7 @@ class ServiceSettings:
     def from_env(cls, environ: Mapping[str, str] | None = None) -> ServiceSettings:
         """Settings from ``TELLURIC_RV_DATA``, ``TELLURIC_RV_WORKERS``, ``TELLURIC_RV_API_TOKEN``,
         ``TELLURIC_RV_JOB_RETENTION_DAYS`` (0: keep forever), ``TELLURIC_RV_CACHE_MAX_GB`` and
-        ``TELLURIC_RV_SCHEDULER``."""
+        ``TELLURIC_RV_SCHEDULER`` and ``TELLURIC_RV_PHOENIX_URL``."""
         env = os.environ if environ is None else environ
         workers = _number(env, ENV_WORKERS, "1", int, "a positive integer (worker processes)")
         days = _number(env, ENV_JOB_RETENTION_DAYS, "7", float, "days to keep finished jobs (0: forever)")
@@ -172,6 +195,7 @@ class ServiceSettings:
             job_retention_s=days * 86400.0 if days > 0 else None,
             cache_max_bytes=int(max_gb * 1e9) if max_gb > 0 else None,
             scheduler=_scheduler(env),
+            phoenix_url=phoenix_url(env),
         )
 
 

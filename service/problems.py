@@ -35,6 +35,7 @@ __all__ = [
     "not_found",
     "problem_for_exception",
     "problem_response",
+    "star_source_problem",
     "timed_out_problem",
 ]
 
@@ -145,6 +146,32 @@ def timed_out_problem(limit_s: float) -> ApiProblem:
 
 #: a longer request path is not echoed as the problem's ``instance``
 MAX_INSTANCE_CHARS = 512
+
+
+def star_source_problem(exc: Exception, *, star: str, base_url: str, retry_after_s: int = 60) -> ApiProblem:
+    """The problem of a ``star_source="phoenix"`` request whose PHOENIX spectra cannot be had.
+
+    503 (with ``Retry-After``) when the server or mirror cannot be reached or lacks a
+    file, 502 when a file fails its recorded sha256, 422 when the PHOENIX grid does not
+    cover the request.  Each names ``star_source`` and says how to fix it.
+    """
+    from engine.stars.phoenix import PhoenixChecksumError
+
+    fix = ("fetch the PHOENIX spectra on a machine that is online (`telluric-rv data build --only phoenix`, "
+           "into the same data directory), or point TELLURIC_RV_PHOENIX_URL at a mirror holding the "
+           "server's HiResFITS/ layout (file:///path or http://host/...), or use star_source=synthesis")
+    if isinstance(exc, PhoenixChecksumError):
+        message = f"a PHOENIX file for {star} from {base_url} failed its sha256 check: {exc}"
+        return ApiProblem(502, "star-source-checksum", "Star source file failed its checksum",
+                          f"invalid field star_source: {message}", errors=[{"field": "star_source",
+                                                                            "message": message}])
+    if getattr(exc, "url", ""):
+        message = f"the PHOENIX spectra of {star} could not be fetched from {base_url}: {exc}; {fix}"
+        return ApiProblem(503, "star-source-unavailable", "Star source unavailable",
+                          f"invalid field star_source: {message}",
+                          headers={"Retry-After": str(retry_after_s)},
+                          errors=[{"field": "star_source", "message": message}], retry_after_s=retry_after_s)
+    return invalid_field("star_source", f"PHOENIX cannot provide {star} here: {exc}")
 
 
 def problem_response(problem: ApiProblem, instance: str | None) -> JSONResponse:

@@ -31,6 +31,7 @@ from engine.sim import (
 )
 from engine.sim.cache import assembled_result, cached_result
 from engine.sim.inputs import required_products
+from engine.sim.star_sources import DEFAULT_STAR_SOURCE, StarFromProducts, ensure_star
 from service.adapter import BudgetPlan, budget_response, plan_budget
 from service.config import ServiceSettings
 from service.instruments import open_store as open_instrument_store
@@ -146,9 +147,12 @@ class ServiceState:
         self.limits = settings.limits
         self.data = DataDir(Path(settings.data_root))
         open_instrument_store(self.data.root)  # user instruments named by budget requests (issue 13)
-        #: products unless another source was supplied (``supplied_inputs``)
+        #: products unless another source was supplied (``supplied_inputs``); a supplied
+        #: source takes the star of a non-default ``star_source`` from the data products
         self.supplied_inputs = inputs is not None
-        self.source: InputsSource = inputs if inputs is not None else ProductInputs(self.data)
+        self.source: InputsSource = (StarFromProducts(inputs, self.data) if inputs is not None
+                                     else ProductInputs(self.data))
+        self._star_lock = threading.Lock()
         #: this server instance: the owner of the job rows it creates
         self.instance = uuid.uuid4().hex[:12]
         self.cache_root = self.data.simulations
@@ -251,9 +255,34 @@ class ServiceState:
         if hit is not None and now - hit[1] < self._key_ttl_s:
             key = str(hit[0])
         else:
+            if plan.config.star_source != DEFAULT_STAR_SOURCE:
+                await run_in_threadpool(self.prepare_star, plan.config)
             key = await run_in_threadpool(simulation_key, plan.config, self.source)
             self._keys.put(plan.config, (key, now))
         return key, await self.budget(key, plan)
+
+    def prepare_star(self, config: SimulationConfig) -> None:
+        """Build (download, once) the star product of a non-default ``star_source`` (blocking).
+
+        Raises
+        ------
+        service.problems.ApiProblem
+            Naming ``star_source`` when the PHOENIX files cannot be had (offline, an
+            unreachable mirror, a checksum mismatch): never a 500, never longer than the
+            settings' network timeout per file.
+        """
+        from engine.stars.phoenix import PhoenixError
+        from service.problems import star_source_problem
+
+        url = self.settings.phoenix_url
+        with self._star_lock:  # one download at a time; the others find it built
+            try:
+                ensure_star(config, self.data, phoenix_url=url, timeout_s=self.settings.phoenix_timeout_s)
+            except PhoenixError as exc:
+                log.warning("star_source=%s for %s unavailable from %s: %s", config.star_source, config.star,
+                            url, exc)
+                raise star_source_problem(exc, star=config.star, base_url=url,
+                                          retry_after_s=self.settings.ready_retry_after_s) from exc
 
     async def budget(self, key: str, plan: BudgetPlan) -> bytes | None:
         """The serialised budget of the cached simulation ``key`` (memory, else disk), or ``None``."""

@@ -534,7 +534,9 @@ def load_inputs(config: SimulationConfig, data: DataDir, *, min_nm: float | None
     from engine.sim.star_sources import star_product_of
     from engine.stars.presets import get_star
 
-    star = load_star(data, get_star(config.star), min_nm=lo, max_nm=hi, product=star_product_of(config))
+    # the preset's own product unless another star_source names one (engine.sim.star_sources)
+    other = {} if config.star_source == "synthesis" else {"product": star_product_of(config)}
+    star = load_star(data, get_star(config.star), min_nm=lo, max_nm=hi, **other)
     true = _site_templates(data, config.site, lo, hi, config.species)
     mism = _site_templates(data, config.mismatch_site, lo, hi, config.species)
     clim = load_pwv_climatology(data, config.site)

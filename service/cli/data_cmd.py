@@ -1,4 +1,9 @@
-"""``telluric-rv data build|status``: fetch pinned sources and build data products."""
+"""``telluric-rv data build|status``: fetch pinned sources and build data products.
+
+``data build`` builds every group but the downloaded ones (``ONLINE_GROUPS``: ``phoenix``),
+which it builds only when named (``--only phoenix``, from ``--phoenix-url`` or
+``TELLURIC_RV_PHOENIX_URL``, default the official server).
+"""
 
 from __future__ import annotations
 
@@ -17,9 +22,9 @@ from engine.data import (
     product_status,
     source_status,
 )
-from engine.data.products import GROUPS
+from engine.data.products import GROUPS, ONLINE_GROUPS
 from service.cli.progress import ProgressBars
-from service.config import get_data_dir
+from service.config import get_data_dir, phoenix_url
 
 
 def register(sub: Any) -> None:
@@ -30,6 +35,9 @@ def register(sub: Any) -> None:
                    help="build only this group (repeatable)")
     b.add_argument("--jobs", type=int, default=1, help="parallel builders (default 1)")
     b.add_argument("--force", action="store_true", help="rebuild even products that are current")
+    b.add_argument("--phoenix-url", default=None, metavar="URL",
+                   help="PHOENIX server or mirror of --only phoenix (default TELLURIC_RV_PHOENIX_URL, else "
+                        "the official server)")
     b.set_defaults(func=cmd_build)
     s = dsub.add_parser("status", help="list sources and products with checksums and state")
     s.add_argument("--json", action="store_true", help="machine-readable output")
@@ -37,8 +45,15 @@ def register(sub: Any) -> None:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from engine.stars.phoenix import PhoenixError
+
     data = get_data_dir()
-    products = all_products(args.only)
+    groups = args.only or [g for g in GROUPS if g not in ONLINE_GROUPS]
+    url = args.phoenix_url or phoenix_url()
+    products = [dataclasses.replace(p, options={**p.options, "base_url": url}) if p.group == "phoenix" else p
+                for p in all_products(groups)]
     print(f"data directory: {data.root}", file=sys.stderr)
     bars = ProgressBars()
     try:
@@ -46,6 +61,11 @@ def cmd_build(args: argparse.Namespace) -> int:
     except (ChecksumError, FetchError, ProductError) as exc:
         bars.close()
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except PhoenixError as exc:
+        bars.close()
+        print(f"error: {exc}; point --phoenix-url or TELLURIC_RV_PHOENIX_URL at a reachable mirror "
+              "(file:///path or http://host/...)", file=sys.stderr)
         return 2
     bars.close()
     print(f"{len(built)} product(s) built, {len(products) - len(built)} already current", file=sys.stderr)

@@ -10,6 +10,7 @@ from typing import Any
 
 from engine.data import ProductError
 from service.cli.progress import ProgressBars
+from service.cli.simulate_cmd import add_star_source_arguments, prepare_star
 from service.config import get_data_dir
 
 
@@ -39,6 +40,7 @@ def register(sub: Any) -> None:
                    help="run the per-order tasks on a Dask cluster: a scheduler address (tcp://host:8786) "
                         "or 'local' (a LocalCluster of --workers processes); never changes results")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_star_source_arguments(p)
     p.set_defaults(func=cmd_reproduce)
 
 
@@ -52,11 +54,23 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             stars=tuple(args.stars) if args.stars else ("M2V", "G2V"),
             n_nights=args.nights, n_orders=args.orders, min_nm=args.min_nm, max_nm=args.max_nm,
             workers=max(1, args.workers), overrides=overrides, scheduler=args.scheduler,
+            star_source=args.star_source,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     data = get_data_dir()
+    from service.study import study_config
+
+    for star in options.stars:
+        try:
+            config = study_config(star, options)
+        except (ConfigError, ValueError, KeyError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        if (problem := prepare_star(config, data, args.phoenix_url)) is not None:
+            print(f"error: {problem}", file=sys.stderr)
+            return 3
     bars = ProgressBars(disable=True if args.quiet else None)
     try:
         out = run_study(args.out, data, options=options, progress=bars)

@@ -18,12 +18,48 @@ from service.cli.progress import ProgressBars
 from service.config import get_data_dir
 from service.problems import field_errors
 
-__all__ = ["build_request", "cmd_simulate", "range_spec", "register"]
+__all__ = ["add_star_source_arguments", "build_request", "cmd_simulate", "prepare_star", "range_spec",
+           "register"]
+
+
+def add_star_source_arguments(p: Any) -> None:
+    """``--star-source`` and ``--phoenix-url`` (simulate, reproduce, star)."""
+    p.add_argument("--star-source", choices=["synthesis", "phoenix"], default="synthesis",
+                   help="the star's spectrum: the built SME presets (default) or PHOENIX-ACES HiRes at the "
+                        "preset's parameters, downloaded once into the data directory")
+    p.add_argument("--phoenix-url", default=None, metavar="URL",
+                   help="PHOENIX server or mirror holding HiResFITS/ (https://, http:// or file://; "
+                        "default TELLURIC_RV_PHOENIX_URL, else the official server)")
+
+
+def prepare_star(config: Any, data: Any, url: str | None) -> str | None:
+    """Download (once) the star product of a ``star_source="phoenix"`` configuration.
+
+    Returns ``None``, or the error message to print when the PHOENIX files cannot be had.
+    """
+    from engine.sim.star_sources import ensure_star
+    from engine.stars.phoenix import PhoenixError
+    from service.config import ENV_PHOENIX_URL, phoenix_url
+
+    if config.star_source == "synthesis":
+        return None
+    base = url or phoenix_url()
+    try:
+        ensure_star(config, data, phoenix_url=base, timeout_s=30.0)
+    except KeyError as exc:  # an unknown preset
+        return str(exc.args[0]) if exc.args else repr(exc)
+    except PhoenixError as exc:
+        return (f"--star-source {config.star_source}: the PHOENIX spectra of {config.star} could not be had "
+                f"from {base}: {exc}\nfix: run this once on a machine that is online (the files land in "
+                f"{data.root}), or point --phoenix-url / {ENV_PHOENIX_URL} at a mirror holding the server's "
+                "HiResFITS/ layout (file:///path or http://host/...), or use --star-source synthesis")
+    return None
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("simulate", help="simulate a year of observations and print the RV error budget")
     p.add_argument("--star", default="M2V", help="stellar preset (M2V, G2V)")
+    add_star_source_arguments(p)
     p.add_argument("--site", default="kitt_peak", help="site of the true atmosphere")
     p.add_argument("--mismatch-site", default="maunakea", help="site of the mismatched telluric templates")
     p.add_argument("--resolving-power", type=float, default=120_000.0, help="R = lambda/FWHM")
@@ -75,6 +111,7 @@ def build_request(args: argparse.Namespace) -> BudgetRequest:
     """The API request the command line describes (validated like an HTTP body)."""
     body: dict[str, Any] = {
         "star": args.star,
+        "star_source": args.star_source,
         "site": args.site,
         "mismatch_site": args.mismatch_site,
         "resolving_power": args.resolving_power,
@@ -140,13 +177,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               "'local' or a Dask scheduler address (tcp://host:8786)", file=sys.stderr)
         return 2
     data = get_data_dir()
+    problem = prepare_star(plan.config, data, args.phoenix_url)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 3
     bars = ProgressBars(disable=None)
     try:
         source: InputsSource | DataDir = data
         if args.analytic_inputs:
+            from engine.sim.star_sources import StarFromProducts
             from service.analytic import AnalyticInputs
 
-            source = AnalyticInputs()
+            source = StarFromProducts(AnalyticInputs(), data)
         with make_executor(args.scheduler, max(1, args.workers)) as executor:
             result = simulate(plan.config, source, cache=ResultCache(data.simulations), progress=bars,
                               executor=executor)

@@ -4,7 +4,10 @@ Presets (``--preset M2V``) read the built ``stars`` products (``telluric-rv data
 --only stars``); explicit ``--teff/--logg/--mh`` synthesise the requested range on
 demand with SME (segments cached in the data directory, so a repeat is instant).
 A different ``--vsini-km-s`` for a preset re-broadens from the cached synthesis.
-``--resolving-power R`` convolves with a Gaussian LSF (FWHM = lambda/R).
+``--star-source phoenix`` takes PHOENIX-ACES HiRes instead (a preset: its ``phoenix/<preset>``
+product, downloaded once; explicit parameters: interpolated from the downloaded grid nodes),
+normalised and broadened by the same code.  ``--resolving-power R`` convolves with a
+Gaussian LSF (FWHM = lambda/R).
 """
 
 from __future__ import annotations
@@ -15,14 +18,17 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from engine.data.products import ProductError
 from engine.stars.marcs import MarcsGridError
+from engine.stars.phoenix import PhoenixError
 from engine.stars.presets import STARS, StarPreset
 from engine.stars.spectrum import StellarSpectrum
 from engine.stars.synthesis import SynthesisUnavailable
+from service.config import ENV_PHOENIX_URL
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -41,6 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--workers", type=int, default=2, help="synthesis processes (default 2)")
     p.add_argument("-o", "--output", type=Path,
                    help="output file (.csv, .fits, .json); default CSV on stdout")
+    from service.cli.simulate_cmd import add_star_source_arguments
+
+    add_star_source_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -49,25 +58,48 @@ def _spectrum(args: argparse.Namespace) -> StellarSpectrum:
     from service.config import get_data_dir
 
     data = get_data_dir()
+    if getattr(args, "star_source", "synthesis") == "phoenix":
+        return _phoenix_spectrum(args, data)
+    preset = _preset_of(args)
+    if args.preset and preset == STARS[args.preset]:
+        return load_star(data, preset, min_nm=args.min_nm, max_nm=args.max_nm)
+    spec, _ = synthesize_star(data, preset, args.min_nm, args.max_nm, workers=args.workers)
+    return spec
+
+
+def _preset_of(args: argparse.Namespace) -> StarPreset:
+    """The preset the arguments describe (a preset with overrides, or explicit parameters)."""
     if args.preset:
         base = STARS[args.preset]
-        preset = dataclasses.replace(
+        return dataclasses.replace(
             base,
             vsini_km_s=base.vsini_km_s if args.vsini_km_s is None else args.vsini_km_s,
             limb_darkening=base.limb_darkening if args.limb_darkening is None else args.limb_darkening,
         )
-        if preset == base:
-            return load_star(data, base, min_nm=args.min_nm, max_nm=args.max_nm)
-    else:
-        if args.logg is None or args.mh is None:
-            raise SystemExit("telluric-rv star: --teff needs --logg and --mh too")
-        preset = StarPreset(
-            id=f"T{args.teff:g}_g{args.logg:g}_z{args.mh:+g}", teff_k=args.teff, logg=args.logg, mh=args.mh,
-            vsini_km_s=2.0 if args.vsini_km_s is None else args.vsini_km_s,
-            limb_darkening=0.6 if args.limb_darkening is None else args.limb_darkening,
-        )
-    spec, _ = synthesize_star(data, preset, args.min_nm, args.max_nm, workers=args.workers)
-    return spec
+    if args.logg is None or args.mh is None:
+        raise SystemExit("telluric-rv star: --teff needs --logg and --mh too")
+    return StarPreset(
+        id=f"T{args.teff:g}_g{args.logg:g}_z{args.mh:+g}", teff_k=args.teff, logg=args.logg, mh=args.mh,
+        vsini_km_s=2.0 if args.vsini_km_s is None else args.vsini_km_s,
+        limb_darkening=0.6 if args.limb_darkening is None else args.limb_darkening,
+    )
+
+
+def _phoenix_spectrum(args: argparse.Namespace, data: Any) -> StellarSpectrum:
+    """PHOENIX-ACES: the preset's product (built once), else the grid interpolated on demand."""
+    from engine.stars.phoenix_products import PHOENIX_RAW, PHOENIX_STEP, ensure_phoenix_star
+    from engine.stars.products import CONTINUUM_PARAMS, continuum_options_of, load_star
+    from engine.stars.sources import PhoenixSource
+    from service.config import phoenix_url
+
+    url = args.phoenix_url or phoenix_url()
+    preset = _preset_of(args)
+    if args.preset and preset == STARS[args.preset]:
+        product = ensure_phoenix_star(data, args.preset, base_url=url, timeout_s=30.0)
+        return load_star(data, preset, min_nm=args.min_nm, max_nm=args.max_nm, product=product)
+    source = PhoenixSource(data.raw(PHOENIX_RAW), url, step=PHOENIX_STEP,
+                           continuum_options=continuum_options_of(CONTINUUM_PARAMS), timeout_s=30.0)
+    return source.spectrum(preset, args.min_nm, args.max_nm)
 
 
 def _lsf(spec: StellarSpectrum, resolving_power: float) -> np.ndarray:
@@ -116,6 +148,11 @@ def run(args: argparse.Namespace) -> int:
         spec = _spectrum(args)
     except (ProductError, MarcsGridError, SynthesisUnavailable, ValueError) as exc:
         print(f"telluric-rv star: {exc}", file=sys.stderr)
+        return 1
+    except PhoenixError as exc:
+        print(f"telluric-rv star: --star-source phoenix: {exc}; run it once where the PHOENIX server is "
+              f"reachable, or point --phoenix-url / {ENV_PHOENIX_URL} at a mirror holding its HiResFITS/ "
+              "layout (file:///path or http://host/...)", file=sys.stderr)
         return 1
     flux = _lsf(spec, args.resolving_power) if args.resolving_power else np.asarray(spec.flux)
     meta = {"star": spec.preset.id, "teff_k": spec.preset.teff_k, "logg": spec.preset.logg,

@@ -59,6 +59,10 @@ class StudyOptions:
         Dask scheduler of the per-order tasks (:func:`engine.sim.executors.make_executor`:
         an address, or ``"local"`` for a LocalCluster of ``workers`` processes); None: the
         local process pool.  An execution knob like ``workers``.
+    star_source : str
+        The stars' spectra (:data:`engine.sim.config.STAR_SOURCES`): ``"synthesis"`` (the
+        study's SME presets) or ``"phoenix"`` (the ``phoenix/<preset>`` products; physics,
+        so another simulation key).
     """
 
     stars: tuple[str, ...] = ("M2V", "G2V")
@@ -72,6 +76,7 @@ class StudyOptions:
     workers: int = 1
     overrides: Mapping[str, Any] = field(default_factory=dict)
     scheduler: str | None = None
+    star_source: str = "synthesis"
 
 
 @dataclass(frozen=True)
@@ -94,7 +99,10 @@ class StudyOutput:
 
 def study_config(star: str, options: StudyOptions = StudyOptions()) -> SimulationConfig:
     """The fiducial :class:`SimulationConfig` for ``star``, with the options' reductions."""
-    base = SimulationConfig(star=star, **dict(options.overrides))
+    overrides = dict(options.overrides)
+    if options.star_source != "synthesis":  # the default stays out of the call: nothing changes
+        overrides.setdefault("star_source", options.star_source)
+    base = SimulationConfig(star=star, **overrides)
     changes: dict[str, Any] = {}
     if options.n_nights is not None:
         changes["n_nights"] = int(options.n_nights)

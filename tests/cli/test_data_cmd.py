@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from engine.data import SOURCES
+from engine.data.products import ONLINE_GROUPS
 
 
 def _cli(*args: str, data: Path) -> subprocess.CompletedProcess[str]:
@@ -29,7 +30,9 @@ def test_status_json_lists_every_source_with_checksum_and_state(tmp_path: Path) 
         assert s["sha256"] == SOURCES[sid].sha256
         assert s["state"] == "missing"
     for p in doc["products"]:
-        assert p["state"] in {"missing", "built", "stale"} and p["sources"]
+        # downloaded products (ONLINE_GROUPS: PHOENIX) come from no pinned archive
+        assert p["state"] in {"missing", "built", "stale"} and (p["sources"] or p["group"] in ONLINE_GROUPS)
+    assert {p["id"] for p in doc["products"] if p["group"] == "phoenix"} == {"phoenix/M2V", "phoenix/G2V"}
 
 
 def test_status_table_is_readable(tmp_path: Path) -> None:
