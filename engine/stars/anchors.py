@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +42,9 @@ from engine.grid import LogGrid
 from engine.sim.core import photon_sigma_snr1
 from engine.sim.orders import BandedLSF, order_edges_nm, order_geometry, shift_taps, shift_weights
 from engine.sim.presets import BANDS, WavelengthRange
+
+if TYPE_CHECKING:
+    from engine.data.products import Product
 
 __all__ = ["ANCHORS", "PhotonAnchor", "anchor", "order_photon_limits", "photon_limits",
            "preset_photon_limits"]
@@ -219,11 +223,14 @@ def photon_limits(grid: LogGrid, flux: FloatArray, ranges: Mapping[str, Waveleng
 
 def preset_photon_limits(data: DataDir, star: str, *, snr: float = 100.0,
                          resolving_power: float = 120_000.0,
-                         sampling_px_per_resel: float = 3.0) -> dict[str, float]:
+                         sampling_px_per_resel: float = 3.0,
+                         product: Product | None = None) -> dict[str, float]:
     """Per-band photon limits (m/s, band id -> sigma) of a preset from its built product.
 
     The study's orders (230 over 350-2500 nm) through the simulation's photon-limit
     code (:func:`order_photon_limits`), bands as in :data:`engine.sim.presets.BANDS`.
+    ``product`` reads another product of the preset (default ``stars/<star>``; e.g.
+    ``engine.stars.phoenix_products.phoenix_star_product(star)``).
 
     Raises
     ------
@@ -232,6 +239,6 @@ def preset_photon_limits(data: DataDir, star: str, *, snr: float = 100.0,
     """
     from engine.stars.products import load_star
 
-    spec = load_star(data, star)
+    spec = load_star(data, star, product=product)
     return photon_limits(spec.grid, np.asarray(spec.flux), BANDS, snr=snr, resolving_power=resolving_power,
                          sampling_px_per_resel=sampling_px_per_resel)
