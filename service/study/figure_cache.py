@@ -75,12 +75,15 @@ def spectra_from_inputs(inputs: SimulationInputs, *, month: int = 1) -> tuple[Sp
 
 
 def spectra_from_products(data: DataDir, stars: Sequence[str], *, site: str = "kitt_peak", month: int = 1,
-                          min_nm: float | None = None, max_nm: float | None = None
+                          min_nm: float | None = None, max_nm: float | None = None,
+                          star_products: Mapping[str, Any] | None = None
                           ) -> tuple[dict[str, Spectrum], Spectrum]:
     """Native star spectra and one telluric transmission (airmass 1, reference PWV), from products.
 
     Uses :func:`engine.stars.load_star` and :func:`engine.atmosphere.load_telluric_state`
     / :func:`engine.atmosphere.transmission` (the stellar and telluric engines).
+    ``star_products`` maps a star to the product it is read from (another ``star_source``:
+    :func:`engine.sim.star_sources.star_product_of`); default its ``stars/<id>`` product.
 
     Raises
     ------
@@ -93,7 +96,8 @@ def spectra_from_products(data: DataDir, stars: Sequence[str], *, site: str = "k
 
     out: dict[str, Spectrum] = {}
     for star in stars:
-        spec = load_star(data, STARS[star], min_nm=min_nm, max_nm=max_nm)
+        spec = load_star(data, STARS[star], min_nm=min_nm, max_nm=max_nm,
+                         product=(star_products or {}).get(star))
         out[star] = (spec.grid.wavelength_nm(), np.asarray(spec.flux))
     state = load_telluric_state(data, site, month, min_nm=min_nm, max_nm=max_nm)
     tr = transmission(state, airmass=1.0, pwv_mm=float(state.pwv_ref_mm))
@@ -132,7 +136,11 @@ class NativeSpectra:
                     cfg = next(iter(configs.values()))
                     lo = min(c.min_nm for c in configs.values())
                     hi = max(c.max_nm for c in configs.values())
-                    got, tel = spectra_from_products(data, list(configs), site=cfg.site, min_nm=lo, max_nm=hi)
+                    from engine.sim.star_sources import star_product_of
+
+                    got, tel = spectra_from_products(
+                        data, list(configs), site=cfg.site, min_nm=lo, max_nm=hi,
+                        star_products={star: star_product_of(c) for star, c in configs.items()})
                     self._value = (got, tel)
             except (ProductError, ImportError, KeyError, ValueError) as exc:
                 self._notes.append(f"Figure 1 and the spectrum panels of figure 2 were not drawn: {exc}")
