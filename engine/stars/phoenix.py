@@ -156,21 +156,40 @@ class PhoenixGrid:
                                "the server; offline, use the synthesis or user-file sources.",
                                url=url) from exc
 
+    def _read_primary(self, relpath: str) -> NDArray[np.float64]:
+        """The primary HDU of ``HiResFITS/<relpath>`` as float64 (fetched as needed).
+
+        A file that is not a FITS image (a mirror answering an error page with status 200,
+        say) is removed with its recorded checksum, so the next call fetches it again, and
+        reported as a :class:`PhoenixError` naming its URL.
+        """
+        from astropy.io import fits
+
+        path = self.fetch(relpath)
+        try:
+            with fits.open(path) as hdul:
+                data = hdul[0].data
+                if data is None or np.ndim(data) != 1:
+                    raise ValueError(f"primary HDU holds {None if data is None else np.shape(data)}, "
+                                     "not a 1-D array")
+                return np.asarray(data, dtype=np.float64)
+        except (OSError, ValueError, TypeError) as exc:
+            path.unlink(missing_ok=True)
+            recorded = self._manifest()
+            if recorded.pop(relpath, None) is not None:
+                write_json_atomic(self._manifest_path(), recorded)
+            url = f"{self.base_url}/HiResFITS/{relpath}"
+            raise PhoenixError(f"{url} is not a PHOENIX FITS file ({exc}); check that the server or "
+                               "mirror holds the HiResFITS/ layout", url=url) from exc
+
     # -------------------------------------------------------------- spectra
     def wavelength_nm(self) -> NDArray[np.float64]:
         """The grid's vacuum wavelengths, nm."""
-        from astropy.io import fits
-
-        with fits.open(self.fetch(f"WAVE_{_LIB}.fits")) as hdul:
-            return np.asarray(hdul[0].data, dtype=np.float64) / 10.0
+        return self._read_primary(f"WAVE_{_LIB}.fits") / 10.0
 
     def read_flux(self, teff: float, logg: float, mh: float) -> NDArray[np.float64]:
         """Flux (erg/s/cm^2/cm) of one grid point."""
-        from astropy.io import fits
-
-        path = self.fetch(phoenix_filename(teff, logg, mh))
-        with fits.open(path) as hdul:
-            return np.asarray(hdul[0].data, dtype=np.float64)
+        return self._read_primary(phoenix_filename(teff, logg, mh))
 
     @staticmethod
     def bracket(teff: float, logg: float, mh: float) -> list[tuple[tuple[float, float, float], float]]:

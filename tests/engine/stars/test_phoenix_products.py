@@ -198,3 +198,18 @@ def test_product_inputs_key_carries_the_phoenix_checksum(grid) -> None:  # type:
     sums = data_checksums(CFG, data)
     assert sums["phoenix/M2V"] == product_status(phoenix_star_product("M2V"), data)["sha256"]
     assert "phoenix/M2V" not in data_checksums(CFG.replace(star_source="synthesis"), data)
+
+
+def test_a_mirror_answering_garbage_is_a_phoenix_error_and_not_kept(grid) -> None:  # type: ignore[no-untyped-def]
+    url, _, root, data = grid
+    wave = root / "HiResFITS" / "WAVE_PHOENIX-ACES-AGSS-COND-2011.fits"
+    good = wave.read_bytes()
+    wave.write_bytes(b"<html><body>404 not found</body></html>\n" * 100)  # an error page served as 200
+    with pytest.raises(PhoenixError, match="not a PHOENIX FITS file") as err:
+        ensure_star(CFG, data, phoenix_url=url)
+    assert err.value.url.endswith("/HiResFITS/WAVE_PHOENIX-ACES-AGSS-COND-2011.fits")
+    cache = data.raw("phoenix")
+    assert not (cache / wave.name).exists()
+    assert wave.name not in json.loads((cache / "checksums.json").read_text())
+    wave.write_bytes(good)  # the mirror fixed: the next call fetches it again and builds
+    assert product_status(ensure_star(CFG, data, phoenix_url=url), data)["state"] == "built"
