@@ -52,6 +52,16 @@ SEED_BODY = {
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
 
 
+def _phoenix_unreachable(response: Any) -> bool:
+    """A 503 ``star-source-unavailable`` problem (``star_source: "phoenix"``, server unreachable)."""
+    if response.status_code != 503:
+        return False
+    try:
+        return str(response.json().get("type", "")).endswith("/star-source-unavailable")
+    except ValueError:
+        return False
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -132,6 +142,7 @@ def _fuzz(url: str, examples: int, rng: random.Random, proc: subprocess.Popen[by
     statuses: Counter[int] = Counter()
     per_op: Counter[str] = Counter()
     failures: list[str] = []
+    unreachable = [0]  # 503 star-source-unavailable: documented, and expected without network
 
     def _one(case: Any, op: Any, mode: GenerationMode) -> None:
         for name, value in real.items():  # real ids in most positive cases
@@ -141,8 +152,12 @@ def _fuzz(url: str, examples: int, rng: random.Random, proc: subprocess.Popen[by
         response = case.call(timeout=120)
         statuses[response.status_code] += 1
         per_op[f"{op.label} [{mode.value}]"] += 1
+        checks = CHECKS
+        if _phoenix_unreachable(response):  # star_source "phoenix" with no PHOENIX server reachable
+            unreachable[0] += 1
+            checks = [c for c in CHECKS if c is not not_a_server_error]
         try:
-            case.validate_response(response, checks=CHECKS)
+            case.validate_response(response, checks=checks)
         except Exception as exc:  # a failed check: record it, keep fuzzing
             failures.append(f"{op.label} [{mode.value}] -> {response.status_code}: "
                             f"{str(exc).splitlines()[0][:200]}")
@@ -164,13 +179,14 @@ def _fuzz(url: str, examples: int, rng: random.Random, proc: subprocess.Popen[by
                 pass
     elapsed = time.monotonic() - t0
     total = sum(statuses.values())
-    n5xx = sum(n for s, n in statuses.items() if s >= 500)
+    n5xx = sum(n for s, n in statuses.items() if s >= 500) - unreachable[0]
     print(f"schemathesis {schemathesis.__version__}: {total} cases over {len(per_op)} operation-modes "
           f"in {elapsed:.0f} s")
     for label, n in sorted(per_op.items()):
         print(f"  {n:>5}  {label}")
     print("statuses: " + ", ".join(f"{s}: {n}" for s, n in sorted(statuses.items())))
-    print(f"5xx: {n5xx}; failed checks: {len(failures)}")
+    print(f"5xx: {n5xx} (besides {unreachable[0]} documented 503 star-source-unavailable: the PHOENIX "
+          f"server of star_source=phoenix unreachable from here); failed checks: {len(failures)}")
     for line in dict.fromkeys(failures):
         print("  ", line)
     return 1 if (n5xx or failures) else 0

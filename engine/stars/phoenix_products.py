@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from engine.data.layout import DataDir
-from engine.data.products import BuildContext, Product, build_products
+from engine.data.products import BuildContext, Product, build_products, product_status
 from engine.data.store import read_json, save_arrays
 from engine.stars.phoenix import PHOENIX_URL, PhoenixGrid, phoenix_filename
 from engine.stars.presets import STARS, get_star
@@ -129,6 +129,14 @@ def ensure_phoenix_star(data: DataDir, star_id: str, *, base_url: str = PHOENIX_
         (:class:`~engine.stars.phoenix.PhoenixChecksumError`).
     """
     product = phoenix_star_product(star_id, base_url=base_url, timeout_s=timeout_s)
+    if product_status(product, data)["state"] != "built":
+        # download (and verify) first: offline fails here, before anything is written
+        preset = get_star(star_id)
+        grid = PhoenixGrid(data.raw(PHOENIX_RAW), base_url, timeout_s=timeout_s)
+        for relpath in (f"WAVE_{LIBRARY}.fits",
+                        *(phoenix_filename(*n) for n, _ in PhoenixGrid.bracket(preset.teff_k, preset.logg,
+                                                                                preset.mh))):
+            grid.fetch(relpath)
     build_products([product], data, progress=progress)
     return product
 

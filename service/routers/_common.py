@@ -17,7 +17,9 @@ _DESCRIPTIONS = {
     422: "invalid request: `errors` names each failing field",
     429: "queue full: retry after Retry-After seconds",
     500: "unexpected error (detail only in the server log)",
-    503: "not ready: data products missing, or the job store failed (Retry-After)",
+    502: "star_source: a PHOENIX file failed its recorded sha256 (`errors` names star_source)",
+    503: "not ready: data products missing, the job store failed, or the PHOENIX server of "
+         "star_source is unreachable (Retry-After)",
     504: "the work ran past its time limit",
 }
 

@@ -22,7 +22,7 @@ router = APIRouter(prefix="/v1", tags=["budgets"])
     response_model=BudgetResponse,
     responses={
         202: {"model": JobOut, "description": "not cached: a job computes it (Location: /v1/jobs/{id})"},
-        **problem_responses(413, 422, 429, 500, 503),
+        **problem_responses(413, 422, 429, 500, 502, 503),
     },
 )
 async def create_budget(body: BudgetRequest, svc: StateDep) -> Response:

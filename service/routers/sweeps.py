@@ -27,7 +27,7 @@ FormatQ = Annotated[
     summary="Start a parameter sweep",
     status_code=202,
     response_model=SweepOut,
-    responses=problem_responses(413, 422, 503),
+    responses=problem_responses(413, 422, 502, 503),
 )
 async def create_sweep(body: SweepRequest, svc: StateDep) -> Response:
     """Every grid point is an ordinary budget: cached ones are done at once, the others are jobs.

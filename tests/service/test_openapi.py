@@ -34,9 +34,10 @@ from service.config import Limits, ServiceSettings
 def fuzz_app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
     root = Path(tmp_path_factory.mktemp("fuzz"))
     limits = Limits(max_nights=10, max_orders=2, max_night_orders=20, max_ranges=4)
-    app = create_app(
-        ServiceSettings(data_root=root / "data", limits=limits), inputs=AnalyticInputs()
-    )
+    # star_source "phoenix" never leaves the machine: its PHOENIX mirror is an empty folder
+    no_mirror = (root / "no-phoenix-mirror").as_uri()
+    svc_settings = ServiceSettings(data_root=root / "data", limits=limits, phoenix_url=no_mirror)
+    app = create_app(svc_settings, inputs=AnalyticInputs())
     with TestClient(app):  # runs the lifespan: the schemathesis calls below see its state
         yield app
 
@@ -65,7 +66,7 @@ def test_openapi_document_validates(fuzz_app: Any) -> None:
     ):
         assert path in paths, path
     post = paths["/v1/budgets"]["post"]
-    assert {"200", "202", "413", "422", "503"} <= set(post["responses"])
+    assert {"200", "202", "413", "422", "502", "503"} <= set(post["responses"])
     assert post["responses"]["422"]["content"]["application/problem+json"]["schema"]["$ref"].endswith(
         "/Problem"
     )
@@ -97,7 +98,12 @@ def test_fuzzing_finds_no_server_error(fuzz_schema: Any, mode: GenerationMode) -
             database=None,
         )
         def fuzz(case: Any) -> None:
-            case.call_and_validate(checks=checks)
+            response = case.call()
+            # a budget with star_source "phoenix" and no PHOENIX mirror reachable: the documented
+            # 503 problem naming star_source (tests/service/test_star_source.py), not a server fault
+            expected_503 = response.status_code == 503 and "star-source-unavailable" in response.text
+            case.validate_response(response, checks=[c for c in checks
+                                                     if not (expected_503 and c is not_a_server_error)])
 
         try:
             fuzz()

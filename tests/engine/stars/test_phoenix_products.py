@@ -153,6 +153,7 @@ def test_offline_is_a_clear_error_not_a_hang(tmp_path: Path) -> None:
         with pytest.raises(PhoenixError, match="could not download"):
             ensure_star(CFG, data, phoenix_url=url, timeout_s=5.0)
     assert product_status(phoenix_star_product("M2V"), data)["state"] == "missing"
+    assert not data.root.exists()  # nothing written: no folder, no partial file
     # a synthesis configuration never downloads anything
     assert ensure_star(SimulationConfig(), data, phoenix_url="http://127.0.0.1:9").id == "stars/M2V"
 
