@@ -91,7 +91,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="fuzz-") as tmp:
         data = _linked_data_dir(args.data.expanduser(), Path(tmp))
         port = _free_port()
-        env = {**os.environ, "TELLURIC_RV_DATA": str(data), "MPLBACKEND": "Agg"}
+        env = {**os.environ, "TELLURIC_RV_DATA": str(data), "MPLBACKEND": "Agg",
+               # star_source "phoenix" uses PHOENIX products already built in the data, never the network
+               "TELLURIC_RV_PHOENIX_URL": (Path(tmp) / "no-phoenix-mirror").as_uri()}
         env.pop("TELLURIC_RV_API_TOKEN", None)
         log = open(Path(tmp) / "server.log", "wb")
         proc = subprocess.Popen(
