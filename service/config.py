@@ -2,7 +2,7 @@
 
 The one place where the environment is read (``TELLURIC_RV_DATA``, ``TELLURIC_RV_WORKERS``,
 ``TELLURIC_RV_API_TOKEN``, ``TELLURIC_RV_JOB_RETENTION_DAYS``, ``TELLURIC_RV_CACHE_MAX_GB``,
-``TELLURIC_RV_SCHEDULER``, ``TELLURIC_RV_ORDER_WORKERS``).
+``TELLURIC_RV_SCHEDULER``, ``TELLURIC_RV_ORDER_WORKERS``, ``TELLURIC_RV_PHOENIX_URL``).
 
 Resolved from the environment only in :meth:`ServiceSettings.from_env` (the engine never
 reads the environment); tests build settings explicitly.
@@ -24,6 +24,7 @@ __all__ = [
     "ENV_DATA",
     "ENV_JOB_RETENTION_DAYS",
     "ENV_ORDER_WORKERS",
+    "ENV_PHOENIX_URL",
     "ENV_REFERENCE",
     "ENV_SCHEDULER",
     "ENV_TOKEN",
@@ -32,6 +33,7 @@ __all__ = [
     "ServiceSettings",
     "default_data_root",
     "get_data_dir",
+    "phoenix_url",
     "reference_data_root",
     "require_reference_data",
 ]
@@ -46,6 +48,8 @@ ENV_REFERENCE = "TELLURIC_RV_REFERENCE_DATA"
 ENV_SCHEDULER = "TELLURIC_RV_SCHEDULER"
 #: warm order processes of each job worker (default: the cores; 0: orders run in the job's process)
 ENV_ORDER_WORKERS = "TELLURIC_RV_ORDER_WORKERS"
+#: root of a PHOENIX-ACES server or mirror holding ``HiResFITS/`` (https://, http:// or file://)
+ENV_PHOENIX_URL = "TELLURIC_RV_PHOENIX_URL"
 
 
 def default_data_root(environ: Mapping[str, str] | None = None) -> Path:
@@ -74,6 +78,18 @@ def require_reference_data(folder: str = "") -> Path:
         raise LookupError("set TELLURIC_RV_REFERENCE_DATA to the folder of published reference spectra "
                           "(docs/validation.md lists its files and their origins)")
     return root / folder
+
+
+def phoenix_url(environ: Mapping[str, str] | None = None) -> str:
+    """``$TELLURIC_RV_PHOENIX_URL``, else the official PHOENIX server (docs/stars.md).
+
+    A mirror is any root holding the server's ``HiResFITS/`` layout: another web server,
+    ``http://localhost:8080`` serving a local copy, or ``file:///path/to/phoenix``.
+    """
+    from engine.stars.phoenix import PHOENIX_URL
+
+    env = os.environ if environ is None else environ
+    return (env.get(ENV_PHOENIX_URL) or "").strip().rstrip("/") or PHOENIX_URL
 
 
 @lru_cache(maxsize=1)
@@ -145,6 +161,11 @@ class ServiceSettings:
         job's per-order tasks in parallel (``service.workers``).  0 (the default of
         settings built in code, e.g. tests): a job computes its orders in its own
         worker process, started at the first job.  Unused with a ``scheduler``.
+    phoenix_url : str
+        Where ``star_source="phoenix"`` fetches its spectra (``TELLURIC_RV_PHOENIX_URL``;
+        default the official server): once per preset, into the data directory.
+    phoenix_timeout_s : float
+        Network timeout of each PHOENIX request (an unreachable server answers 503 after it).
     """
 
     data_root: Path
@@ -161,6 +182,8 @@ class ServiceSettings:
     queue_retry_after_s: int = 30
     scheduler: str | None = None
     order_workers: int = 0
+    phoenix_url: str = field(default_factory=lambda: phoenix_url({}))
+    phoenix_timeout_s: float = 20.0
 
     @property
     def job_db_path(self) -> Path:
@@ -170,7 +193,8 @@ class ServiceSettings:
     def from_env(cls, environ: Mapping[str, str] | None = None) -> ServiceSettings:
         """Settings from ``TELLURIC_RV_DATA``, ``TELLURIC_RV_WORKERS``, ``TELLURIC_RV_API_TOKEN``,
         ``TELLURIC_RV_JOB_RETENTION_DAYS`` (0: keep forever), ``TELLURIC_RV_CACHE_MAX_GB``,
-        ``TELLURIC_RV_SCHEDULER`` and ``TELLURIC_RV_ORDER_WORKERS`` (default: the cores)."""
+        ``TELLURIC_RV_SCHEDULER``, ``TELLURIC_RV_ORDER_WORKERS`` (default: the cores) and
+        ``TELLURIC_RV_PHOENIX_URL``."""
         env = os.environ if environ is None else environ
         workers = _number(env, ENV_WORKERS, "1", int, "a positive integer (worker processes)")
         days = _number(env, ENV_JOB_RETENTION_DAYS, "7", float, "days to keep finished jobs (0: forever)")
@@ -185,6 +209,7 @@ class ServiceSettings:
             cache_max_bytes=int(max_gb * 1e9) if max_gb > 0 else None,
             scheduler=_scheduler(env),
             order_workers=int(order_workers),
+            phoenix_url=phoenix_url(env),
         )
 
 

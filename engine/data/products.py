@@ -23,8 +23,10 @@ another staleness key), and every function here works on the resolved product.  
 builder may return a ``route`` entry in its metadata (how the file was made), which
 ``data status`` shows.
 
-Product groups (``--only``): ``tellurics``, ``stars``, ``sites``.  Each group's
-module exposes ``products() -> list[Product]``; :func:`all_products` collects them.
+Product groups (``--only``): ``tellurics``, ``stars``, ``sites``, and ``phoenix``
+(PHOENIX-ACES star spectra, downloaded: one of :data:`ONLINE_GROUPS`, which ``data
+build`` builds only when named).  Each group's module exposes ``products() ->
+list[Product]``; :func:`all_products` collects them.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from engine.data.store import atomic_path, read_json, sha256_file, write_json_at
 
 __all__ = [
     "GROUPS",
+    "ONLINE_GROUPS",
     "BuildContext",
     "Product",
     "ProductError",
@@ -64,7 +67,11 @@ GROUPS: dict[str, str] = {
     "tellurics": "engine.atmosphere.products",
     "stars": "engine.stars.products",
     "sites": "engine.atmosphere.climate_products",
+    "phoenix": "engine.stars.phoenix_products",
 }
+#: groups whose builders download (no pinned archive): built when asked for by name
+#: (``data build --only phoenix``) or by a configuration that reads them, never by default
+ONLINE_GROUPS: tuple[str, ...] = ("phoenix",)
 
 #: progress(product_id, fraction 0..1, message)
 Progress = Callable[[str, float, str], None]
@@ -118,6 +125,9 @@ class Product:
     resolve : callable, optional
         Top-level function ``resolve(product, data) -> Product``: the product as the data
         directory configures it (see the module docstring); ``None``: as declared.
+    options : dict
+        Execution options the builder also receives in ``ctx.params`` (a download
+        mirror, a timeout) that never change what it writes: not part of the key.
     """
 
     id: str
@@ -129,6 +139,7 @@ class Product:
     description: str = ""
     limitations: str = ""
     resolve: Callable[[Product, DataDir], Product] | None = None
+    options: Mapping[str, Any] = field(default_factory=dict)
 
     def key(self) -> str:
         """Staleness key: source pins, parameters and the builder's identity."""
@@ -272,7 +283,7 @@ def _run_builder(product: Product, data: DataDir, queue: Any | None) -> dict[str
     final = data.product(product.relpath)
     t0 = time.perf_counter()
     with atomic_path(final, suffix=final.suffix) as tmp:
-        ctx = BuildContext(data=data, output=tmp, params=dict(product.params), report=report)
+        ctx = BuildContext(data=data, output=tmp, params={**product.options, **product.params}, report=report)
         meta = dict(product.builder(ctx) or {})
         if not tmp.exists() or tmp.stat().st_size == 0:
             raise ProductError(product.id, f"builder {product.builder.__qualname__} wrote no output")

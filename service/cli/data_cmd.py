@@ -1,4 +1,9 @@
-"""``telluric-rv data build|status|fetch-hitran``: fetch sources and build data products."""
+"""``telluric-rv data build|status|fetch-hitran``: fetch sources and build data products.
+
+``data build`` builds every group but the downloaded ones (``ONLINE_GROUPS``: ``phoenix``),
+which it builds only when named (``--only phoenix``, from ``--phoenix-url`` or
+``TELLURIC_RV_PHOENIX_URL``, default the official server).
+"""
 
 from __future__ import annotations
 
@@ -19,9 +24,9 @@ from engine.data import (
     product_status,
     source_status,
 )
-from engine.data.products import GROUPS
+from engine.data.products import GROUPS, ONLINE_GROUPS
 from service.cli.progress import ProgressBars
-from service.config import get_data_dir
+from service.config import get_data_dir, phoenix_url
 
 
 def register(sub: Any) -> None:
@@ -36,6 +41,9 @@ def register(sub: Any) -> None:
                    help="route of CH4/CO2/N2O beyond the pinned line lists, recorded in the data "
                         "directory: psg (the default; offline) or hitran_lbl (alias hitran: the lines "
                         "fetched by `data fetch-hitran`, line by line); unchanged when omitted")
+    b.add_argument("--phoenix-url", default=None, metavar="URL",
+                   help="PHOENIX server or mirror of --only phoenix (default TELLURIC_RV_PHOENIX_URL, else "
+                        "the official server)")
     b.set_defaults(func=cmd_build)
     f = dsub.add_parser("fetch-hitran", help="fetch the HITRAN lines of CH4, CO2, N2O (online, HAPI)")
     f.add_argument("--species", default=",".join(ho.K_BAND_SPECIES),
@@ -78,8 +86,15 @@ def cmd_fetch_hitran(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from engine.stars.phoenix import PhoenixError
+
     data = get_data_dir()
-    products = all_products(args.only)
+    groups = args.only or [g for g in GROUPS if g not in ONLINE_GROUPS]
+    url = args.phoenix_url or phoenix_url()
+    products = [dataclasses.replace(p, options={**p.options, "base_url": url}) if p.group == "phoenix" else p
+                for p in all_products(groups)]
     print(f"data directory: {data.root}", file=sys.stderr)
     if args.k_band_lines is not None:
         route = "hitran_lbl" if args.k_band_lines == "hitran" else args.k_band_lines
@@ -95,6 +110,11 @@ def cmd_build(args: argparse.Namespace) -> int:
     except (ChecksumError, FetchError, ProductError, ho.HitranLinesError) as exc:
         bars.close()
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except PhoenixError as exc:
+        bars.close()
+        print(f"error: {exc}; point --phoenix-url or TELLURIC_RV_PHOENIX_URL at a reachable mirror "
+              "(file:///path or http://host/...)", file=sys.stderr)
         return 2
     bars.close()
     print(f"{len(built)} product(s) built, {len(products) - len(built)} already current", file=sys.stderr)
