@@ -52,8 +52,13 @@ def _closed_port() -> int:
 # ------------------------------------------------------------------ the default is unchanged
 
 
-def test_default_star_source_changes_no_existing_key() -> None:
-    """Keys computed on the engine before star_source existed (same checksums, same version)."""
+def test_default_star_source_changes_no_existing_key(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Keys computed on the engine before star_source existed (same checksums, same version).
+
+    The literals were computed with engine 0.1.0; the version is part of every key, so
+    it is set back to 0.1.0 here: what is checked is that the field adds nothing.
+    """
+    monkeypatch.setattr("engine.sim.config.__version__", "0.1.0")
     d = {"stars/M2V": "a" * 64, "sites/kitt_peak": "b" * 64}
     c = SimulationConfig()
     assert c == SimulationConfig(star_source="synthesis") and "star_source" not in c.physics()
