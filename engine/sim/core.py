@@ -542,7 +542,7 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
         # backtracking: a step that raised the residual is halved and re-evaluated with the
         # exact gradient (the matrix and the last accepted gradient stay: the halved step
         # and the gradients at its two ends are still a secant pair)
-        worse = cost > prev_cost[idx] * (1.0 + 1e-12) + 1e-300
+        worse = ~(cost <= prev_cost[idx] * (1.0 + 1e-12) + 1e-300)  # NaN is worse too
         if np.any(worse):
             w_idx = idx[worse]
             prev_step[w_idx] *= 0.5
@@ -555,8 +555,21 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
         upd = k_idx[(km == _QUASI) & exact_grad[k_idx]]
         if upd.size:
             hess[upd] = _bfgs(hess[upd], prev_step[upd], prev_grad[upd] - grad[upd])
-        step = _solve_scaled(hess[k_idx], grad[k_idx])
+        mat, g = hess[k_idx], grad[k_idx]
+        step = _solve_scaled(mat, g)
+        # strengths stay >= 0 (an absorber never emits: exp(-alpha a tau) <= 1, no overflow):
+        # a strength at 0 that the step would push below is held there and the others are
+        # solved without it (projected Newton, active set)
+        held = np.zeros_like(step, dtype=bool)
+        held[:, 1:] = (theta[k_idx, 1:] <= 0.0) & (step[:, 1:] < 0.0)
+        if np.any(held):
+            rows = np.flatnonzero(held.any(axis=1))
+            h = held[rows]
+            keep2 = ~(h[:, :, None] | h[:, None, :])
+            m2 = np.where(keep2, mat[rows], 0.0) + h[:, :, None] * np.eye(mat.shape[1])[None]
+            step[rows] = _solve_scaled(m2, np.where(h, 0.0, g[rows]))
         step[:, 0] = np.clip(step[:, 0], -_MAX_STEP, _MAX_STEP)
+        step[:, 1:] = np.maximum(step[:, 1:], -theta[k_idx, 1:])
         # step sizes in samples: an alpha step counts as the shift that changes the model as much
         diag = np.einsum("npp->np", hess[k_idx])
         to_samples = np.sqrt(diag[:, 1:] / np.where(diag[:, :1] > 0.0, diag[:, :1], 1.0))
