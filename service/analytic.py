@@ -13,8 +13,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from engine.sim import SimulationConfig, SimulationInputs
+from engine.sim.inputs import FixedInputs
 
-__all__ = ["AnalyticInputs"]
+__all__ = ["AnalyticInputs", "analytic_fixed_source"]
 
 
 @dataclass(frozen=True)
@@ -50,3 +51,17 @@ class AnalyticInputs:
     def checksums(self, config: SimulationConfig) -> Mapping[str, str]:
         """The checksums the inputs carry (they enter the simulation key)."""
         return dict(self.load(config).checksums)
+
+
+def analytic_fixed_source(config: SimulationConfig, *, seed: int = 1, star_lines_per_nm: float = 1.0,
+                          telluric_lines_per_nm: float = 0.2) -> FixedInputs:
+    """One fixed set of analytic spectra for ``config``'s range, wide enough for any BC the
+    configuration accepts (35 km/s): every configuration of an ablation then sees the *same*
+    star and tellurics (:class:`AnalyticInputs` draws its lines over each configuration's own
+    margins, so two BC amplitudes would see different line draws)."""
+    from engine.sim import analytic_inputs
+    from engine.sim.inputs import input_margin_km_s
+
+    margin = input_margin_km_s(config.replace(bc_amplitude_km_s=35.0)) + 5.0
+    return FixedInputs(analytic_inputs(config, seed=seed, star_lines_per_nm=star_lines_per_nm,
+                                       telluric_lines_per_nm=telluric_lines_per_nm, margin_km_s=margin))

@@ -25,6 +25,8 @@ __all__ = [
     "AIRMASS_MODELS",
     "COVERAGE_FIELDS",
     "METHODS",
+    "POSTPROCESS_FIELDS",
+    "PWV_MODELS",
     "ConfigError",
     "ConfigFields",
     "SimulationConfig",
@@ -47,6 +49,18 @@ TELLURIC_WEIGHTINGS: tuple[str, ...] = ("none", "T", "T2")
 RMS_ABOUT: tuple[str, ...] = ("mean", "zero")
 #: Fields that say which orders a simulation holds, not how any order is computed.
 COVERAGE_FIELDS: tuple[str, ...] = ("min_nm", "max_nm", "n_orders", "order_edges_nm")
+#: Fields that only change how a result's orders are read (the statistic over nights, which
+#: stored photon limit is quoted), never an order's or the nights' content: every order
+#: stores all three photon weightings, and the RMS is taken at budget time.  The order and
+#: nights keys hold them at their defaults, so all their values share the same orders (and
+#: the defaults' keys are the ones they always were).
+POSTPROCESS_FIELDS: dict[str, Any] = {"rms_about": "mean", "photon_telluric_weighting": "none"}
+#: Nights PWV models: ``"nightly"`` (a draw from the night's month of measured PWV) or
+#: ``"monthly_median"`` (every night of a month at that month's median measured PWV).
+PWV_MODELS: tuple[str, ...] = ("nightly", "monthly_median")
+#: Fields added after caches existed: left out of the canonical physics (every key) while
+#: they hold these defaults, so configurations that do not use them keep their keys.
+_KEY_OMIT_AT_DEFAULT: dict[str, Any] = {"pwv_model": "nightly"}
 
 
 class ConfigError(ValueError):
@@ -103,6 +117,7 @@ class ConfigFields(TypedDict, total=False):
     rms_about: str
     species: tuple[str, ...]
     order_edges_nm: tuple[float, ...] | None
+    pwv_model: str
 
 
 @dataclass(frozen=True)
@@ -184,6 +199,14 @@ class SimulationConfig:
     rms_about : str
         ``"mean"``: RMS about the nightly mean (a constant offset is degenerate with the
         systemic velocity, so it is not an RV error); ``"zero"``: about the injected RV.
+        Post-processing (:data:`POSTPROCESS_FIELDS`): not part of the order keys.
+    pwv_model : str
+        ``"nightly"`` (fiducial): each night's PWV is a draw, with replacement, from the
+        measured PWV of its calendar month, so the water column varies night to night as
+        at a real site.  ``"monthly_median"``: every night of a month at that month's
+        median measured PWV (the water of the studies' one state per month); it keeps the
+        seasonal cycle and removes the night-to-night scatter that division and the
+        mismatched templates must follow.  Left out of the keys at its default.
     """
 
     star: str = "M2V"
@@ -217,6 +240,7 @@ class SimulationConfig:
     rms_about: str = "mean"
     species: tuple[str, ...] = field(default=("h2o", "ch4", "co2", "n2o", "o2", "o3"))
     order_edges_nm: tuple[float, ...] | None = None
+    pwv_model: str = "nightly"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -258,6 +282,7 @@ class SimulationConfig:
         need(0.3 <= self.ccf_window_km_s <= 50.0, "ccf_window_km_s", "must be in [0.3, 50] km/s")
         need(self.rms_about in RMS_ABOUT, "rms_about", f"choose one of {list(RMS_ABOUT)}")
         need(len(self.species) > 0, "species", "name at least one species")
+        need(self.pwv_model in PWV_MODELS, "pwv_model", f"choose one of {list(PWV_MODELS)}")
         if self.order_edges_nm is not None:
             e = self.order_edges_nm
             need(len(e) == self.n_orders + 1, "order_edges_nm", "give n_orders + 1 edges")
@@ -283,6 +308,8 @@ class SimulationConfig:
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if f.name in _KEY_OMIT_AT_DEFAULT and v == _KEY_OMIT_AT_DEFAULT[f.name]:
+                continue  # absent at its default: keys written before the field existed stay valid
             if f.name == "order_edges_nm":
                 if v is None:  # absent when unset: keys of geometric-order configurations are unchanged
                     continue
@@ -319,9 +346,10 @@ class SimulationConfig:
         """Content address of one order's result: exactly what determines it.
 
         The physics without the coverage (:data:`COVERAGE_FIELDS`: the range and the
-        number of orders elsewhere do not change an order), the order's own edges, the
-        data checksums and the engine version.  Two configurations that share an order
-        (same edges, same physics) share its result.
+        number of orders elsewhere do not change an order) and with the post-processing
+        fields at their defaults (:data:`POSTPROCESS_FIELDS`: an order stores what all their
+        values read), the order's own edges, the data checksums and the engine version.
+        Two configurations that share an order (same edges, same physics) share its result.
         """
         return self._digest({"order_nm": [self.round_nm(min_nm), self.round_nm(max_nm)]}, data_checksums)
 
@@ -331,6 +359,7 @@ class SimulationConfig:
 
     def _digest(self, part: Mapping[str, Any], data_checksums: Mapping[str, str] | None) -> str:
         physics = {k: v for k, v in self.physics().items() if k not in COVERAGE_FIELDS}
+        physics.update(POSTPROCESS_FIELDS)  # read at budget time: never part of an order
         blob = json.dumps(
             {"physics": physics, **part, "data": dict(sorted((data_checksums or {}).items())),
              "engine_version": __version__},

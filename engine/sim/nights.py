@@ -22,8 +22,9 @@ is observed at its upper transit every night (a circumpolar best case as in the
 studies); airmass from :class:`astropy.coordinates.AltAz` ``secz`` and the
 barycentric correction from :meth:`SkyCoord.radial_velocity_correction`.
 
-PWV: one value per night drawn (with replacement) from that calendar month's
-measured PWV samples.  BC (analytic model): ``BC(d) = A sin(2 pi d/365.25 - pi/2)``
+PWV (``pwv_model="nightly"``): one value per night drawn (with replacement) from that
+calendar month's measured PWV samples; ``"monthly_median"``: that month's median for
+every night of it (no night-to-night scatter).  BC (analytic model): ``BC(d) = A sin(2 pi d/365.25 - pi/2)``
 (docs/study.md).
 """
 
@@ -150,8 +151,13 @@ def make_nights(config: SimulationConfig, inputs: SimulationInputs) -> Nights:
     pwv = np.empty(n)
     for m in range(1, 13):
         sel = month == m
-        if np.any(sel):
-            pwv[sel] = rng.choice(np.asarray(inputs.pwv_samples_mm[m - 1]), size=int(sel.sum()), replace=True)
+        if not np.any(sel):
+            continue
+        samples = np.asarray(inputs.pwv_samples_mm[m - 1])
+        if config.pwv_model == "monthly_median":
+            pwv[sel] = np.median(samples)
+        else:
+            pwv[sel] = rng.choice(samples, size=int(sel.sum()), replace=True)
     arrays = [day, month, airmass, pwv, bc, hour]
     for a in arrays:
         a.setflags(write=False)

@@ -12,6 +12,11 @@ are ``A = s^2 F`` (noise sqrt(A)), so ``W_i(s) = s^2 W_i(F)`` and
 difference of :func:`numpy.gradient` (eniric's convention); :mod:`engine.sim.core` uses
 the analytic derivative of the LSF-convolved template instead (exact at 3 px/FWHM).
 
+SNR reference: the studies quote the SNR at the continuum.  A SNR ``s_m`` quoted at an
+order's *mean* flux ``<F>`` (counts ``s_m^2`` at ``<F>``) puts ``s = s_m / sqrt(<F>)`` at
+the continuum, so ``sigma_v = sigma_v(1) sqrt(<F>) / s_m``
+(:func:`snr_at_mean_flux_factor`): line-rich orders gain the most.
+
 Telluric weighting: after dividing by a known transmission ``T`` the Poisson
 information of a pixel is ``W T`` (``weighting="T"``); some tools use ``W T^2``
 (``"T2"``).
@@ -31,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from engine.constants import C_M_S
 
-__all__ = ["photon_sigma", "pixel_weights"]
+__all__ = ["mean_flux_per_order", "photon_sigma", "pixel_weights", "snr_at_mean_flux_factor"]
 
 
 def pixel_weights(wavelength: ArrayLike, flux: ArrayLike, *,
@@ -83,3 +88,50 @@ def photon_sigma(wavelength: ArrayLike, flux: ArrayLike, snr: float, *, telluric
             raise ValueError(f"weighting={weighting!r}: choose 'none', 'T' or 'T2'")
     total = float(np.sum(w))
     return C_M_S / (snr * math.sqrt(total)) if total > 0 else math.inf
+
+
+def mean_flux_per_order(wavelength_nm: ArrayLike, flux: ArrayLike, min_nm: ArrayLike,
+                        max_nm: ArrayLike) -> NDArray[np.float64]:
+    """Mean continuum-normalised flux ``<F>`` of each order (samples inside its edges).
+
+    On a grid uniform in ln(lambda) (the native grid, and an echelle order's pixels) the
+    sample mean is the pixel mean; the LSF conserves flux, so convolving first changes
+    it only at the order's ends (a few resolution elements of thousands).
+
+    Parameters
+    ----------
+    wavelength_nm, flux : array_like (n,)
+        Increasing wavelengths and the flux there.
+    min_nm, max_nm : array_like (n_orders,)
+        Order edges.
+
+    Raises
+    ------
+    ValueError
+        An order holds no sample (the spectrum does not cover it).
+    """
+    lam = np.asarray(wavelength_nm, dtype=np.float64)
+    f = np.asarray(flux, dtype=np.float64)
+    lo = np.searchsorted(lam, np.asarray(min_nm, dtype=np.float64), side="left")
+    hi = np.searchsorted(lam, np.asarray(max_nm, dtype=np.float64), side="right")
+    if np.any(hi <= lo):
+        bad = int(np.argmax(hi <= lo))
+        lo_nm, hi_nm = np.atleast_1d(min_nm)[bad], np.atleast_1d(max_nm)[bad]
+        raise ValueError(f"order {bad} ({lo_nm}-{hi_nm} nm) holds no sample of the spectrum: "
+                         "give a spectrum covering every order")
+    csum = np.concatenate([[0.0], np.cumsum(f)])
+    return np.asarray((csum[hi] - csum[lo]) / (hi - lo), dtype=np.float64)
+
+
+def snr_at_mean_flux_factor(mean_flux: ArrayLike) -> NDArray[np.float64]:
+    """``sigma(SNR at <F>) / sigma(SNR at the continuum) = sqrt(<F>)`` per order (module notes).
+
+    Examples
+    --------
+    >>> snr_at_mean_flux_factor([1.0, 0.81]).tolist()
+    [1.0, 0.9]
+    """
+    m = np.asarray(mean_flux, dtype=np.float64)
+    if np.any(~(m > 0.0)):
+        raise ValueError("mean flux must be > 0 in every order")
+    return np.sqrt(m)

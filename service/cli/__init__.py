@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "service.cli.cache_cmd",
     "service.cli.analysis_cmd",
     "service.cli.trade_cmd",
+    "service.cli.ablate_cmd",
 )
 
 

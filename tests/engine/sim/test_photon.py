@@ -77,3 +77,18 @@ def test_simulated_photon_limit_of_one_shallow_line() -> None:
     expect = C_M_S / (d_eff * math.sqrt(math.sqrt(math.pi) / (2.0 * s_eff * dx_pix)))
     assert res.photon_sigma_snr1_m_s[0] == pytest.approx(expect, rel=3e-3)
     np.testing.assert_allclose(res.photon_sigma_m_s(100.0), res.photon_sigma_snr1_m_s / 100.0)
+
+
+def test_mean_flux_per_order_and_the_snr_factor() -> None:
+    """<F> over each order's samples; sigma at SNR quoted at <F> is sqrt(<F>) x sigma at the continuum."""
+    from engine.sim.photon import mean_flux_per_order, snr_at_mean_flux_factor
+
+    lam = np.linspace(500.0, 510.0, 1001)
+    flux = np.where(lam < 505.0, 1.0, 0.64)
+    m = mean_flux_per_order(lam, flux, [500.0, 505.5], [504.9, 510.0])
+    np.testing.assert_allclose(m, [1.0, 0.64])
+    np.testing.assert_allclose(snr_at_mean_flux_factor(m), [1.0, 0.8])
+    with pytest.raises(ValueError, match="holds no sample"):
+        mean_flux_per_order(lam, flux, [600.0], [601.0])
+    with pytest.raises(ValueError, match="> 0"):
+        snr_at_mean_flux_factor([0.0])

@@ -1,0 +1,139 @@
+"""`telluric-rv ablate` (service.study.ablation): factors per table cell, on analytic inputs.
+
+A few orders and nights of analytic Gaussian-line spectra: the ablation must give exactly
+1 for a choice equal to the fiducial, move the photon limit where physics says it moves
+(sampling), compute no order for post-processing choices, and run end to end from the CLI.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.sim import ResultCache, SimulationConfig
+from service.analytic import analytic_fixed_source
+from service.cli import main
+from service.study import StudyOptions, study_config
+from service.study.ablation import (
+    CHOICES,
+    PHOTON_CELL,
+    AblationError,
+    Choice,
+    count_missing_orders,
+    run_ablation,
+)
+
+#: 3 orders of the Y band, 8 nights, one star: seconds on one core
+OPTIONS = StudyOptions(stars=("M2V",), n_nights=8, min_nm=1000.0, max_nm=1030.0, n_orders=3, workers=1)
+
+
+@pytest.fixture(scope="module")
+def ablated(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path, ResultCache]:
+    root = tmp_path_factory.mktemp("ablation")
+    cache = ResultCache(root / "cache")
+    source = analytic_fixed_source(study_config("M2V", OPTIONS))
+    same = Choice("same", "same", "fiducial", "fiducial", "identity check",
+                  overrides={"bc_amplitude_km_s": 10.7})
+    out = run_ablation(root / "out", None, options=OPTIONS, cache=cache, source=source,
+                       choices=[same, "sampling_2", "sampling_4", "rms_zero", "weight_T2", "snr_mean_flux",
+                                "pwv_monthly", "tio_natural"])
+    return dict(out.document), root / "out", cache
+
+
+def _ratios(doc: dict, choice: str) -> list[float | None]:
+    return [r for by in doc["stars"]["M2V"]["ratios"].values() for r in by[choice].values()]
+
+
+def test_identity_choice_gives_exactly_one(ablated: tuple[dict, Path, ResultCache]) -> None:
+    doc = ablated[0]
+    ratios = _ratios(doc, "same")
+    assert ratios and all(r == 1.0 for r in ratios)
+    assert doc["stars"]["M2V"]["choices"]["same"]["computed_orders"] == 0  # the fiducial's own orders
+
+
+def test_sampling_moves_the_photon_limit_by_the_pixel_count(ablated: tuple[dict, Path, ResultCache]) -> None:
+    """At a fixed SNR per pixel, sigma ~ 1/sqrt(pixels): 2 px has 2/3 of the pixels, 4 px 4/3."""
+    ratios = ablated[0]["stars"]["M2V"]["ratios"]
+    r2 = ratios["bands/Y"]["sampling_2"][PHOTON_CELL]
+    r4 = ratios["bands/Y"]["sampling_4"][PHOTON_CELL]
+    assert r2 > 1.0 > r4
+    assert r2 == pytest.approx(math.sqrt(3 / 2), rel=0.05)
+    assert r4 == pytest.approx(math.sqrt(3 / 4), rel=0.05)
+    assert ablated[0]["stars"]["M2V"]["choices"]["sampling_2"]["computed_orders"] == 3
+
+
+def test_post_processing_choices_compute_no_order(ablated: tuple[dict, Path, ResultCache]) -> None:
+    choices = ablated[0]["stars"]["M2V"]["choices"]
+    for cid in ("rms_zero", "weight_T2", "snr_mean_flux"):
+        assert choices[cid]["computed_orders"] == 0, cid
+    # ... and they still change what they should (rms_about also sets the per-order RMS in the
+    # order weights, so a range's RMS about zero can come out either side of the fiducial)
+    ratios = ablated[0]["stars"]["M2V"]["ratios"]["bands/Y"]
+    assert ratios["rms_zero"]["ccf_no_correction"] != pytest.approx(1.0, rel=1e-3)
+    assert ratios["rms_zero"][PHOTON_CELL] == 1.0
+    assert ratios["weight_T2"][PHOTON_CELL] > 1.0
+    assert 0.0 < ratios["snr_mean_flux"][PHOTON_CELL] < 1.0  # more photons at the same quoted SNR
+
+
+def test_rms_about_zero_shares_every_order_with_the_fiducial(tmp_path: Path) -> None:
+    cache = ResultCache(tmp_path)
+    cfg = study_config("M2V", OPTIONS)
+    source = analytic_fixed_source(cfg)
+    from engine.sim import simulate
+
+    simulate(cfg, source, cache=cache)
+    for flipped in (cfg.replace(rms_about="zero"), cfg.replace(photon_telluric_weighting="T")):
+        assert count_missing_orders(flipped, source, cache) == 0
+    assert count_missing_orders(cfg.replace(pwv_model="monthly_median"), source, cache) == cfg.n_orders
+
+
+def test_product_choice_without_its_source_is_skipped(ablated: tuple[dict, Path, ResultCache]) -> None:
+    doc, out, _ = ablated
+    assert "skipped" in doc["stars"]["M2V"]["choices"]["tio_natural"]
+    assert "tio_natural" not in doc["stars"]["M2V"]["ratios"]["bands/Y"]
+    md = (out / "ablation.md").read_text()
+    assert "TiO natural: skipped" in md and "| Y | photon |" in md
+    assert (out / "ablation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / "ablation.json").read_text())["stars"]["M2V"]["fiducial"]["cells"]
+
+
+def test_pwv_monthly_median_changes_the_telluric_cells(ablated: tuple[dict, Path, ResultCache]) -> None:
+    r = ablated[0]["stars"]["M2V"]["ratios"]["bands/Y"]["pwv_monthly"]
+    assert r[PHOTON_CELL] == pytest.approx(1.0, abs=1e-12)  # the star's information does not change
+    assert r["ccf_no_correction"] != pytest.approx(1.0, rel=1e-3)
+
+
+def test_unknown_choice_names_the_field(tmp_path: Path) -> None:
+    with pytest.raises(AblationError) as e:
+        run_ablation(tmp_path, None, options=OPTIONS, cache=ResultCache(tmp_path),
+                     source=analytic_fixed_source(study_config("M2V", OPTIONS)), choices=["nope"])
+    assert e.value.field == "choices"
+
+
+def test_every_choice_is_valid_and_distinct() -> None:
+    ids = [c.id for c in CHOICES]
+    assert len(set(ids)) == len(ids)
+    for c in CHOICES:
+        if c.overrides:
+            flipped = SimulationConfig().replace(**dict(c.overrides))  # type: ignore[arg-type]
+            assert flipped != SimulationConfig(), c.id
+
+
+def test_cli_ablate_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setenv("TELLURIC_RV_DATA", str(tmp_path / "data"))
+    out = tmp_path / "abl"
+    rc = main(["ablate", "--analytic-inputs", "--star", "G2V", "--nights", "6", "--min-nm", "1000",
+               "--max-nm", "1030", "--orders", "3", "--workers", "1", "--quiet", "--out", str(out),
+               "--choices", "rms_zero,sampling_4"])
+    assert rc == 0, capsys.readouterr().err
+    doc = json.loads((out / "ablation.json").read_text())
+    assert [c["id"] for c in doc["choices"]] == ["rms_zero", "sampling_4"]
+    assert doc["stars"]["G2V"]["choices"]["rms_zero"]["computed_orders"] == 0
+    assert np.isfinite(doc["stars"]["G2V"]["ratios"]["bands/Y"]["sampling_4"][PHOTON_CELL])
+    assert main(["ablate", "--analytic-inputs", "--out", str(out), "--choices", "bogus", "--quiet"]) == 2
+    assert "choices" in capsys.readouterr().err
