@@ -36,9 +36,10 @@ def register(sub: Any) -> None:
     p.add_argument("--orders", type=int, default=None, help="orders over the range (default 230)")
     p.add_argument("--min-nm", type=float, default=None, help="shortest simulated wavelength (default 350)")
     p.add_argument("--max-nm", type=float, default=None, help="longest simulated wavelength (default 2500)")
-    p.add_argument("--variant-data", action="append", default=None, metavar="NAME=DIR",
-                   help="a data directory holding the variant products of a product-level choice "
-                        "(tio_natural, line_cut; see docs/fidelity.md); without it that choice is skipped")
+    p.add_argument("--variant-data", action="append", default=None, metavar="DIR",
+                   help="a variant-products directory of a product-level choice (tio_natural, line_cut; "
+                        "built by bench/build_ablation_variants.py, docs/fidelity.md); repeatable; "
+                        "without it that choice is skipped")
     p.add_argument("--analytic-inputs", action="store_true",
                    help="analytic Gaussian-line spectra instead of the data products (demos, tests)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
@@ -63,7 +64,6 @@ def cmd_ablate(args: argparse.Namespace) -> int:
             n_nights=args.nights, n_orders=args.orders, min_nm=args.min_nm, max_nm=args.max_nm,
             workers=max(1, args.workers), scheduler=args.scheduler,
         )
-        variants = dict(v.split("=", 1) for v in (args.variant_data or []))
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -81,7 +81,7 @@ def cmd_ablate(args: argparse.Namespace) -> int:
 
             if missing := missing_products(data, [study_config(s, options) for s in options.stars]):
                 raise MissingDataError(missing)
-            sources, notes = variant_sources(data, variants)
+            sources, notes = variant_sources(data, args.variant_data or [])
             out = run_ablation(args.out, data, options=options, choices=choices, sources=sources, notes=notes,
                                progress=bars)
     except (MissingDataError, ProductError) as exc:

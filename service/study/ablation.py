@@ -174,8 +174,9 @@ class AblationOutput:
 # ----------------------------------------------------------------------------- core
 
 
-def count_missing_orders(config: SimulationConfig, source: InputsSource, cache: ResultCache) -> int:
-    """How many of ``config``'s orders a :func:`engine.sim.simulate` call would compute now.
+def count_missing_orders(config: SimulationConfig, source: InputsSource, cache: ResultCache,
+                         orders: Sequence[int] | None = None) -> int:
+    """How many of ``config``'s orders (default all) a :func:`engine.sim.simulate` call would compute now.
 
     Zero when the whole result is cached; else the orders whose order key
     (:meth:`SimulationConfig.order_key`) has no entry.
@@ -184,8 +185,27 @@ def count_missing_orders(config: SimulationConfig, source: InputsSource, cache: 
     if cache.contains(config.key(checksums)):
         return 0
     edges = order_edges_nm(config.min_nm, config.max_nm, config.n_orders, config.order_edges_nm)
+    idx = range(config.n_orders) if orders is None else orders
     return sum(not cache.orders.contains(config.order_key(float(edges[i]), float(edges[i + 1]), checksums))
-               for i in range(config.n_orders))
+               for i in idx)
+
+
+def _splice(fiducial: SimulationResult, part: SimulationResult) -> SimulationResult:
+    """The fiducial result with the orders ``part`` holds replaced by ``part``'s (same config)."""
+    import dataclasses
+
+    idx = np.asarray(part.extras["order_index"], dtype=np.int64)
+    pos = np.searchsorted(np.asarray(fiducial.extras["order_index"]), idx)
+
+    def put(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        out = np.array(a, copy=True)
+        out[..., pos] = b
+        out.setflags(write=False)
+        return out
+
+    return dataclasses.replace(
+        fiducial, rv_m_s={m: put(v, part.rv_m_s[m]) for m, v in fiducial.rv_m_s.items()},
+        photon_sigma_snr1_m_s=put(fiducial.photon_sigma_snr1_m_s, part.photon_sigma_snr1_m_s), _memo={})
 
 
 def _star_spectrum(config: SimulationConfig, source: InputsSource) -> tuple[np.ndarray, np.ndarray]:
@@ -301,11 +321,13 @@ def run_ablation(
     steps = len(options.stars) * (1 + len(ids))
     done = 0
     with make_executor(options.scheduler, options.workers) as executor:
-        def run(cfg: SimulationConfig, src: InputsSource, label: str) -> tuple[SimulationResult, int]:
+        def run(cfg: SimulationConfig, src: InputsSource, label: str,
+                orders: Sequence[int] | None = None) -> tuple[SimulationResult, int]:
             nonlocal done
-            missing = count_missing_orders(cfg, src, cache)
-            report("ablation", done / steps, f"{label}: {missing} of {cfg.n_orders} orders to compute")
-            res = simulate(cfg, src, cache=cache, workers=options.workers, executor=executor)
+            missing = count_missing_orders(cfg, src, cache, orders)
+            n = cfg.n_orders if orders is None else len(orders)
+            report("ablation", done / steps, f"{label}: {missing} of {n} orders to compute")
+            res = simulate(cfg, src, cache=cache, workers=options.workers, executor=executor, orders=orders)
             done += 1
             return res, missing
 
@@ -330,14 +352,26 @@ def run_ablation(
                         continue
                     src = sources[c.source]
                 cfg = fid_cfg.replace(**dict(c.overrides))  # type: ignore[arg-type]
-                res, missing = run(cfg, src, f"{star} {c.label}")
+                subset = getattr(src, "orders_inside", None)
+                applies = getattr(src, "applies", lambda config: True)(cfg)
+                extra: dict[str, Any] = {}
+                if c.source is not None and not applies:
+                    res, missing = fid, 0  # the variant does not touch this star
+                    extra["orders_run"] = 0
+                elif subset is not None:
+                    idx = list(subset(cfg))
+                    part, missing = run(cfg, src, f"{star} {c.label}", idx) if idx else (None, 0)
+                    res = fid if part is None else _splice(fid, part)
+                    extra["orders_run"] = len(idx)
+                else:
+                    res, missing = run(cfg, src, f"{star} {c.label}")
                 if c.snr_reference == "mean_flux":
                     res = _at_mean_flux(res, src)
                 tabs = tables_document({star: section_budgets(res, snr_photon=options.snr_photon,
                                                               snr_weights=options.snr_weights)})[star]
                 cells = _cells(tabs)
                 star_doc["choices"][cid] = {"key": simulation_key(cfg, src), "computed_orders": missing,
-                                            "cells": cells}
+                                            "cells": cells, **extra}
                 for cell, vals in fid_cells.items():
                     flipped = cells.get(cell, {})
                     star_doc["ratios"][cell][cid] = {m: _ratio(flipped.get(m), vals.get(m)) for m in vals}
@@ -358,21 +392,21 @@ def run_ablation(
     return AblationOutput(out=out, document=doc, json_path=jp, markdown_path=mp, figure_path=fp)
 
 
-def variant_sources(data: DataDir, dirs: Mapping[str, str | Path]
+def variant_sources(data: DataDir, dirs: Sequence[str | Path]
                     ) -> tuple[dict[str, InputsSource], dict[str, str]]:
-    """Inputs sources of the product-level choices from ``name -> variant data directory``.
+    """Inputs sources of the product-level choices from variant directories
+    (:mod:`service.study.ablation_variants`), by kind, and a note per kind (what it covers)."""
+    from service.study.ablation_variants import open_variant
 
-    Returns the sources and a note per source (what the variant covers).
-
-    Raises
-    ------
-    AblationError
-        A name that is no product-level choice.
-    """
-    names = {c.source for c in CHOICES if c.source is not None}
-    if bad := sorted(set(dirs) - names):
-        raise AblationError("variant_data", bad, f"unknown; product-level choices are {sorted(names)}")
-    return {}, {}
+    sources: dict[str, InputsSource] = {}
+    notes: dict[str, str] = {}
+    for d in dirs:
+        try:
+            kind, src, note = open_variant(data, d)
+        except (OSError, ValueError, KeyError) as exc:
+            raise AblationError("variant_data", str(d), f"not a variant directory ({exc})") from exc
+        sources[kind], notes[kind] = src, note
+    return sources, notes
 
 
 # ----------------------------------------------------------------------------- output

@@ -137,3 +137,32 @@ def test_cli_ablate_end_to_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     assert np.isfinite(doc["stars"]["G2V"]["ratios"]["bands/Y"]["sampling_4"][PHOTON_CELL])
     assert main(["ablate", "--analytic-inputs", "--out", str(out), "--choices", "bogus", "--quiet"]) == 2
     assert "choices" in capsys.readouterr().err
+
+
+def test_product_variant_runs_only_the_orders_inside_its_window(tmp_path: Path) -> None:
+    """A star variant over part of the range: its orders move, the others keep the fiducial's values."""
+    from service.study.ablation_variants import VariantInputs, write_star_variant
+
+    options = StudyOptions(stars=("M2V",), n_nights=6, min_nm=1000.0, max_nm=1060.0, n_orders=6, workers=1)
+    cfg = study_config("M2V", options)
+    base = analytic_fixed_source(cfg)
+    inputs = base.load(cfg)
+    window = inputs.star_grid.sub(1018.0, inputs.star_grid.max_nm)  # the upper orders and their margins
+    sl = inputs.star_grid.slice_of(window)
+    write_star_variant(tmp_path / "var", window, np.asarray(inputs.star_flux)[sl] ** 1.5, "M2V")
+    src = VariantInputs(base, tmp_path / "var")
+    inside = src.orders_inside(cfg)
+    assert 0 < len(inside) < cfg.n_orders and inside == list(range(cfg.n_orders - len(inside), cfg.n_orders))
+    cache = ResultCache(tmp_path / "cache")
+    doc = run_ablation(tmp_path / "out", None, options=options, cache=cache, source=base,
+                       sources={"tio_natural": src}, choices=["tio_natural"], figure=False).document
+    ch = doc["stars"]["M2V"]["choices"]["tio_natural"]
+    assert ch["orders_run"] == len(inside) and ch["computed_orders"] == len(inside)
+    r = doc["stars"]["M2V"]["ratios"]["bands/Y"]["tio_natural"]  # Y (960-1100) holds every order
+    assert r[PHOTON_CELL] < 1.0  # deeper lines: more RV information in the variant's orders
+    # a second run computes nothing: the variant's orders are cached under their own keys
+    again = run_ablation(tmp_path / "out2", None, options=options, cache=cache, source=base,
+                         sources={"tio_natural": src}, choices=["tio_natural"], figure=False).document
+    assert again["stars"]["M2V"]["choices"]["tio_natural"]["computed_orders"] == 0
+    assert src.checksums(cfg)["stars/M2V"].startswith("variant:")
+    assert not src.applies(cfg.replace(star="G2V"))
