@@ -485,14 +485,22 @@ def ablation_figure(doc: Mapping[str, Any]) -> Any:
             if lr.size:
                 data.append(lr)
                 pos.append(k)
-                ax.plot(k + rng.uniform(-0.18, 0.18, lr.size), lr, ".", ms=3, alpha=0.6, color="C0")
+                for j, m in enumerate(CELL_METHODS):  # one colour per method, the photon limit last
+                    r = np.array([by[c["id"]].get(m) for by in sd["ratios"].values()
+                                  if by[c["id"]].get(m) is not None and by[c["id"]][m] > 0], dtype=np.float64)
+                    if r.size:
+                        ax.plot(k + rng.uniform(-0.2, 0.2, r.size), np.log10(r), ".", ms=3.5, alpha=0.7,
+                                color=f"C{j}", label=_SHORT.get(m, m) if k == pos[0] else None)
             else:
                 ax.text(k, 0.0, "not run", ha="center", va="center", fontsize=7, rotation=90, color="0.4")
         if data:
-            ax.boxplot(data, positions=pos, widths=0.5, showfliers=False, manage_ticks=False)
+            ax.boxplot(data, positions=pos, widths=0.5, showfliers=False, manage_ticks=False,
+                       medianprops={"color": "k"})
         ax.axhline(0.0, color="0.5", lw=0.8)
         ax.set_xticks(range(len(choices)))
         ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=7)
         ax.set_ylabel("log10 (flipped / fiducial)", fontsize=8)
         ax.set_title(f"{star}: every table cell (arm/band x method, photon limit)", fontsize=9)
+        if data:
+            ax.legend(fontsize=6, ncol=len(CELL_METHODS), loc="best", markerscale=2)
     return fig
