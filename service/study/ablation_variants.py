@@ -258,7 +258,7 @@ class VariantInputs:
             new = {}
             for sp, arr in tau.items():
                 v = _replace_inside(templates.grid, np.asarray(arr), vgrid, np.asarray(arrays[f"tau_{sp}"]))
-                v = v.astype(np.float32)
+                v = v.astype(np.asarray(arr).dtype, copy=False)  # the products' float32 stays float32
                 v.setflags(write=False)
                 new[sp] = v
             taus.append(new)
@@ -269,7 +269,7 @@ def _replace_inside(grid: LogGrid, values: np.ndarray, vgrid: LogGrid, vvalues: 
     """``values`` on ``grid`` with the samples that ``vgrid`` also holds taken from ``vvalues``."""
     if grid.step != vgrid.step:
         raise ValueError("variant and product grids have different steps")
-    out = np.array(values, dtype=np.float64 if values.dtype == np.float64 else values.dtype, copy=True)
+    out = np.array(values, copy=True)
     a, b = max(grid.start, vgrid.start), min(grid.stop, vgrid.stop)
     if b > a:
         out[a - grid.start:b - grid.start] = vvalues[a - vgrid.start:b - vgrid.start]

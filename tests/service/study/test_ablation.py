@@ -166,3 +166,35 @@ def test_product_variant_runs_only_the_orders_inside_its_window(tmp_path: Path) 
     assert again["stars"]["M2V"]["choices"]["tio_natural"]["computed_orders"] == 0
     assert src.checksums(cfg)["stars/M2V"].startswith("variant:")
     assert not src.applies(cfg.replace(star="G2V"))
+
+
+def test_telluric_variant_replaces_the_optical_depths_inside_its_window(tmp_path: Path) -> None:
+    import json as _json
+
+    from engine.data.store import save_arrays
+    from service.study.ablation_variants import VariantInputs
+
+    cfg = study_config("M2V", OPTIONS)
+    base = analytic_fixed_source(cfg)
+    inputs = base.load(cfg)
+    grid = inputs.true.grid
+    window = grid.sub(1010.0, 1020.0)
+    sl = grid.slice_of(window)
+    files = {}
+    for m in range(1, 13):
+        tau = inputs.true.tau[m - 1]
+        arrays = {f"tau_{sp}": 2.0 * np.asarray(t)[sl] for sp, t in tau.items()}
+        arrays |= {"grid_start": np.array(window.start), "grid_n": np.array(window.n),
+                   "grid_step": np.array(window.step)}
+        save_arrays(tmp_path / f"kitt_peak_{m:02d}.npz", arrays, {})
+        files[f"{m:02d}"] = f"kitt_peak_{m:02d}.npz"
+    (tmp_path / "variant.json").write_text(_json.dumps(
+        {"kind": "line_cut", "tau_min": 1e-8, "min_nm": window.min_nm, "max_nm": window.max_nm,
+         "files": {"kitt_peak": files}, "sha256": {f: "0" * 64 for f in files.values()}}))
+    var = VariantInputs(base, tmp_path).load(cfg)
+    for sp, t in inputs.true.tau[6].items():
+        new = np.asarray(var.true.tau[6][sp], dtype=np.float64)
+        np.testing.assert_allclose(new[sl], 2.0 * np.asarray(t, dtype=np.float64)[sl], rtol=1e-6)
+        np.testing.assert_array_equal(new[: sl.start], np.asarray(t)[: sl.start])
+    assert var.mismatch is inputs.mismatch or var.mismatch == inputs.mismatch  # only the named site changes
+    assert var.checksums["tellurics/kitt_peak/07"].startswith("variant:")
