@@ -104,7 +104,7 @@ class Choice:
     def __post_init__(self) -> None:
         if self.snr_reference not in ("continuum", "mean_flux"):
             raise AblationError("snr_reference", self.snr_reference, "choose 'continuum' or 'mean_flux'")
-        SimulationConfig().replace(**dict(self.overrides))  # type: ignore[arg-type]  # validates the fields
+        SimulationConfig().replace(**dict(self.overrides))  # validates the fields
 
 
 #: The choices of issue 15, each with the fiducial's reason (docs/fidelity.md).
@@ -351,7 +351,7 @@ def run_ablation(
                         done += 1
                         continue
                     src = sources[c.source]
-                cfg = fid_cfg.replace(**dict(c.overrides))  # type: ignore[arg-type]
+                cfg = fid_cfg.replace(**dict(c.overrides))
                 subset = getattr(src, "orders_inside", None)
                 applies = getattr(src, "applies", lambda config: True)(cfg)
                 extra: dict[str, Any] = {}

@@ -195,7 +195,7 @@ class VariantInputs:
     def applies(self, config: SimulationConfig) -> bool:
         """Whether the variant changes anything for ``config`` (the TiO variant: its star only)."""
         m = self.manifest
-        return m["kind"] != "tio_natural" or m["star"] == config.star
+        return bool(m["kind"] != "tio_natural" or m["star"] == config.star)
 
     def window_nm(self) -> tuple[float, float]:
         m = self.manifest
