@@ -194,8 +194,10 @@ def _splice(fiducial: SimulationResult, part: SimulationResult) -> SimulationRes
     """The fiducial result with the orders ``part`` holds replaced by ``part``'s (same config)."""
     import dataclasses
 
-    idx = np.asarray(part.extras["order_index"], dtype=np.int64)
-    pos = np.searchsorted(np.asarray(fiducial.extras["order_index"]), idx)
+    def index(r: SimulationResult) -> np.ndarray:  # whole results read back from disk may lack it
+        return np.asarray(r.extras.get("order_index", np.arange(r.n_orders)), dtype=np.int64)
+
+    pos = np.searchsorted(index(fiducial), index(part))
 
     def put(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         out = np.array(a, copy=True)

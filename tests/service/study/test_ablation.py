@@ -198,3 +198,22 @@ def test_telluric_variant_replaces_the_optical_depths_inside_its_window(tmp_path
         np.testing.assert_array_equal(new[: sl.start], np.asarray(t)[: sl.start])
     assert var.mismatch is inputs.mismatch or var.mismatch == inputs.mismatch  # only the named site changes
     assert var.checksums["tellurics/kitt_peak/07"].startswith("variant:")
+
+
+def test_splice_accepts_whole_results_without_an_order_index(tmp_path: Path) -> None:
+    """Whole results read back from disk may lack extras["order_index"]: all orders, in order."""
+    import dataclasses
+
+    from engine.sim import simulate
+    from service.study.ablation import _splice
+
+    cfg = study_config("M2V", OPTIONS)
+    source = analytic_fixed_source(cfg)
+    whole = simulate(cfg, source)
+    bare = dataclasses.replace(whole, extras={k: v for k, v in whole.extras.items() if k != "order_index"})
+    part = simulate(cfg.replace(sampling_px_per_resel=4.0), source, orders=[1])
+    out = _splice(bare, dataclasses.replace(part, config=cfg))
+    np.testing.assert_array_equal(out.rv_m_s["ccf_division"][:, 1], part.rv_m_s["ccf_division"][:, 0])
+    rv = whole.rv_m_s["ccf_division"]
+    np.testing.assert_array_equal(out.rv_m_s["ccf_division"][:, [0, 2]], rv[:, [0, 2]])
+    assert out.photon_sigma_snr1_m_s[1] == part.photon_sigma_snr1_m_s[0]
