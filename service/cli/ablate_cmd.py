@@ -30,7 +30,7 @@ def register(sub: Any) -> None:
                    help="a choice id (repeatable, or comma-separated; default all): "
                         "bc_30, sampling_2, sampling_4, rms_zero, weight_T, weight_T2, microtellurics, "
                         "mismatch_kitt_peak, pwv_monthly, snr_mean_flux, tio_natural, line_cut")
-    p.add_argument("--star", action="append", dest="stars", default=None, metavar="PRESET",
+    p.add_argument("--star", "--stars", action="append", dest="stars", default=None, metavar="PRESET",
                    help="star preset (repeatable; default M2V and G2V)")
     p.add_argument("--nights", type=int, default=None, help="nights per simulation (default 365)")
     p.add_argument("--orders", type=int, default=None, help="orders over the range (default 230)")
