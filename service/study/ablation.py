@@ -469,8 +469,16 @@ def _log_ratios(sd: Mapping[str, Any], cid: str) -> np.ndarray:
     return np.log10(np.asarray(vals, dtype=np.float64))
 
 
+#: log10 factors shown in the figure (beyond: drawn on the edge and counted)
+_CLIP = 1.0
+
+
 def ablation_figure(doc: Mapping[str, Any]) -> Any:
-    """Per star, the distribution of the cells' log10 factor per choice (box + points)."""
+    """Per star, the distribution of the cells' log10 factor per choice (box + points).
+
+    Factors beyond 10^+-1 (a method falling to the numerical floor, e.g. the mismatch
+    forward model with the true site's templates) are drawn on the edge and counted.
+    """
     from service.study.figures import _new_figure
 
     stars = list(doc["stars"])
@@ -485,20 +493,25 @@ def ablation_figure(doc: Mapping[str, Any]) -> Any:
             labels.append(c["label"])
             lr = _log_ratios(sd, c["id"]) if "cells" in sd["choices"].get(c["id"], {}) else np.array([])
             if lr.size:
-                data.append(lr)
+                data.append(np.clip(lr, -_CLIP, _CLIP))
                 pos.append(k)
                 for j, m in enumerate(CELL_METHODS):  # one colour per method, the photon limit last
                     r = np.array([by[c["id"]].get(m) for by in sd["ratios"].values()
                                   if by[c["id"]].get(m) is not None and by[c["id"]][m] > 0], dtype=np.float64)
-                    if r.size:
-                        ax.plot(k + rng.uniform(-0.2, 0.2, r.size), np.log10(r), ".", ms=3.5, alpha=0.7,
+                    if r.size:  # factors beyond 10^+-CLIP (a method at the numerical floor) on the edge
+                        lg = np.clip(np.log10(r), -_CLIP, _CLIP)
+                        ax.plot(k + rng.uniform(-0.2, 0.2, r.size), lg, ".", ms=3.5, alpha=0.7,
                                 color=f"C{j}", label=_SHORT.get(m, m) if k == pos[0] else None)
+                n_out = int(np.sum(np.abs(lr) > _CLIP))
+                if n_out:
+                    ax.text(k, -_CLIP * 0.97, f"{n_out} beyond", ha="center", va="bottom", fontsize=6)
             else:
                 ax.text(k, 0.0, "not run", ha="center", va="center", fontsize=7, rotation=90, color="0.4")
         if data:
             ax.boxplot(data, positions=pos, widths=0.5, showfliers=False, manage_ticks=False,
                        medianprops={"color": "k"})
         ax.axhline(0.0, color="0.5", lw=0.8)
+        ax.set_ylim(-_CLIP * 1.05, _CLIP * 1.05)
         ax.set_xticks(range(len(choices)))
         ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=7)
         ax.set_ylabel("log10 (flipped / fiducial)", fontsize=8)
