@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -408,14 +408,17 @@ class _Evaluator:
         self.cost = np.zeros(nn)
         self.grad = np.zeros((nn, 1 + nf))
 
-    def evaluate(self, nights: NDArray[np.int64], with_jac: bool) -> None:
-        """Residuals, costs and ``J r`` of ``nights`` (with_jac: a new ``J`` and ``J J^T``)."""
-        if nights.size == 0:
-            return
-        lsf, n_nat = self.lsf, self.tau.shape[2]
-        size = self.batch if with_jac else 4 * self.batch
+    def _batches(self, nights: NDArray[np.int64], size: int, with_jac: bool
+                 ) -> Iterator[tuple[NDArray[np.int64], FloatArray, FloatArray,
+                                     tuple[NDArray[np.int64], FloatArray, FloatArray]]]:
+        """Per batch of ``size`` nights: the nights, ``T``, the shifted blocks and the tap weights.
+
+        ``T = exp(-sum_s f_s a_ns tau_s)`` (fitted species scaled by alpha, frozen ones at 1)
+        and ``[S T, S' T, S T a_s tau_s ...]`` (only ``S T`` without ``with_jac``) in one
+        fused pass; ``(q0, w, dw)`` of the batch for :func:`shift_gradient`.
+        """
         q0_all, w_all, dw_all = self.shifter.taps_of(self.theta[nights, 0])
-        strength_all = self.coeff[nights]  # f_s a_ns: fitted species scaled by alpha, frozen ones at 1
+        strength_all = self.coeff[nights]
         strength_all[:, self.fit_idx] *= self.theta[nights, 1:]
         for b0 in range(0, nights.size, size):
             part = slice(b0, b0 + size)
@@ -423,11 +426,19 @@ class _Evaluator:
             st = self.state[sel]
             self.clock(self.stage + ":native")
             od = optical_depth(self.tau, st, strength_all[part])
-            t = np.exp(np.negative(od, out=od), out=od)
-            # [S T, S' T, S T a_s tau_s ...] in one fused pass, then through K in one call
-            blocks = shifted_blocks(self.shifter.v, q0_all[part], w_all[part], dw_all[part], t, self.tau,
-                                    st, self.cfit[sel], self.fit_idx, with_jac)
-            self.clock(self.stage + ":K")
+            t: FloatArray = np.exp(np.negative(od, out=od), out=od)
+            taps = (q0_all[part], w_all[part], dw_all[part])
+            blocks = shifted_blocks(self.shifter.v, *taps, t, self.tau, st, self.cfit[sel], self.fit_idx,
+                                    with_jac)
+            yield sel, t, blocks, taps
+
+    def evaluate(self, nights: NDArray[np.int64], with_jac: bool) -> None:
+        """Residuals, costs and ``J r`` of ``nights`` (with_jac: a new ``J`` and ``J J^T``)."""
+        if nights.size == 0:
+            return
+        lsf, n_nat = self.lsf, self.tau.shape[2]
+        for sel, _, blocks, _ in self._batches(nights, self.batch if with_jac else 4 * self.batch, with_jac):
+            self.clock(self.stage + ":K")  # the model and the Jacobian columns through K in one call
             kx = lsf(blocks.reshape(-1, n_nat) if with_jac else blocks[:, 0])
             self.clock(self.stage)
             gauss_newton_pieces(kx.reshape(sel.size, -1, lsf.n_pix), self.obs, sel, with_jac, self.jac,
@@ -442,27 +453,15 @@ class _Evaluator:
         if nights.size == 0:
             return
         lsf = self.lsf
-        size = 4 * self.batch
-        q0_all, w_all, dw_all = self.shifter.taps_of(self.theta[nights, 0])
-        strength_all = self.coeff[nights]
-        strength_all[:, self.fit_idx] *= self.theta[nights, 1:]
-        for b0 in range(0, nights.size, size):
-            part = slice(b0, b0 + size)
-            sel = nights[part]
-            st = self.state[sel]
-            self.clock(self.stage + ":native")
-            od = optical_depth(self.tau, st, strength_all[part])
-            t = np.exp(np.negative(od, out=od), out=od)
-            model = shifted_blocks(self.shifter.v, q0_all[part], w_all[part], dw_all[part], t, self.tau,
-                                   st, self.cfit[sel], self.fit_idx, False)[:, 0]
+        for sel, t, blocks, taps in self._batches(nights, 4 * self.batch, False):
             self.clock(self.stage + ":K")
-            r = np.subtract(self.obs[sel], lsf(model))
+            r = np.subtract(self.obs[sel], lsf(blocks[:, 0]))
             self.resid[sel] = r
             self.cost[sel] = np.einsum("ij,ij->i", r, r)
             q = lsf.adjoint(r)
             self.clock(self.stage + ":native")
-            self.grad[sel] = shift_gradient(self.shifter.v, q0_all[part], w_all[part], dw_all[part], t,
-                                            self.tau, st, self.cfit[sel], self.fit_idx, q)
+            self.grad[sel] = shift_gradient(self.shifter.v, *taps, t, self.tau, self.state[sel],
+                                            self.cfit[sel], self.fit_idx, q)
             self.clock(self.stage)
 
 
@@ -531,13 +530,22 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
             break
         stats.iterations = max(stats.iterations, it)
         if it == max_iter:
-            ev.evaluate(idx, False)
+            with np.errstate(over="ignore", invalid="ignore"):
+                ev.evaluate(idx, False)
             stats.unconverged += idx.size
+            # a last step that overflowed: back to the last accepted point (finite cost)
+            lost = idx[~np.isfinite(cost_all[idx])]
+            if lost.size:
+                theta[lost] -= prev_step[lost]
+                ev.evaluate(lost, False)
             break
         m = mode[idx]
-        ev.evaluate(idx[m == _CHORD], False)
-        ev.gradient(idx[m == _QUASI])
-        ev.evaluate(idx[m == _FULL], True)
+        # a far step (a negative strength in a saturated band) may overflow exp: its cost is
+        # then not finite, and the step is rejected below like any that raised the residual
+        with np.errstate(over="ignore", invalid="ignore"):
+            ev.evaluate(idx[m == _CHORD], False)
+            ev.gradient(idx[m == _QUASI])
+            ev.evaluate(idx[m == _FULL], True)
         cost = cost_all[idx]
         # backtracking: a step that raised the residual is halved and re-evaluated with the
         # exact gradient (the matrix and the last accepted gradient stay: the halved step
@@ -555,21 +563,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
         upd = k_idx[(km == _QUASI) & exact_grad[k_idx]]
         if upd.size:
             hess[upd] = _bfgs(hess[upd], prev_step[upd], prev_grad[upd] - grad[upd])
-        mat, g = hess[k_idx], grad[k_idx]
-        step = _solve_scaled(mat, g)
-        # strengths stay >= 0 (an absorber never emits: exp(-alpha a tau) <= 1, no overflow):
-        # a strength at 0 that the step would push below is held there and the others are
-        # solved without it (projected Newton, active set)
-        held = np.zeros_like(step, dtype=bool)
-        held[:, 1:] = (theta[k_idx, 1:] <= 0.0) & (step[:, 1:] < 0.0)
-        if np.any(held):
-            rows = np.flatnonzero(held.any(axis=1))
-            h = held[rows]
-            keep2 = ~(h[:, :, None] | h[:, None, :])
-            m2 = np.where(keep2, mat[rows], 0.0) + h[:, :, None] * np.eye(mat.shape[1])[None]
-            step[rows] = _solve_scaled(m2, np.where(h, 0.0, g[rows]))
+        step = _solve_scaled(hess[k_idx], grad[k_idx])
         step[:, 0] = np.clip(step[:, 0], -_MAX_STEP, _MAX_STEP)
-        step[:, 1:] = np.maximum(step[:, 1:], -theta[k_idx, 1:])
         # step sizes in samples: an alpha step counts as the shift that changes the model as much
         diag = np.einsum("npp->np", hess[k_idx])
         to_samples = np.sqrt(diag[:, 1:] / np.where(diag[:, :1] > 0.0, diag[:, :1], 1.0))

@@ -8,9 +8,6 @@ server fetches the spectra once and computes the budget.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,7 +15,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.client.conftest import REPO, free_port, stop, wait_healthy
+from tests.client.conftest import free_port
+from tests.client.conftest import serve as serve_app
 from tests.phoenix_grid import serve, write_grid
 
 pytestmark = pytest.mark.slow
@@ -34,20 +32,7 @@ BODY = {
 
 
 def _serve(tmp: Path, phoenix_url: str) -> Iterator[str]:
-    port = free_port()
-    env = {**os.environ, "TELLURIC_RV_DATA": str(tmp / "data"), "TELLURIC_RV_PHOENIX_URL": phoenix_url}
-    with open(tmp / "server.log", "wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--analytic-inputs", "--host", "127.0.0.1",
-             "--port", str(port), "--log-level", "warning"],
-            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
-        )
-        url = f"http://127.0.0.1:{port}"
-        try:
-            wait_healthy(url, proc)
-            yield url
-        finally:
-            stop(proc)
+    yield from serve_app(tmp / "data", tmp / "server.log", {"TELLURIC_RV_PHOENIX_URL": phoenix_url})
 
 
 @pytest.fixture()
