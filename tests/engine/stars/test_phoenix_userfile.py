@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-import http.server
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,6 +16,7 @@ from engine.stars.phoenix import PhoenixChecksumError, PhoenixError, PhoenixGrid
 from engine.stars.presets import StarPreset
 from engine.stars.sources import PhoenixSource, StellarSource, SynthesisSource, UserFileSource
 from engine.stars.userfile import UserSpectrumError, read_spectrum_file
+from tests.phoenix_grid import serve
 
 LINE_NM = 1000.5  # vacuum
 
@@ -44,21 +42,8 @@ def phoenix_server(tmp_path: Path) -> Iterator[tuple[str, Path, list[str]]]:
                            "BUNIT": "erg/s/cm^2/cm"})
         fits.PrimaryHDU(_phoenix_flux(wave, teff), header=hdr).writeto(
             hires / phoenix_filename(teff, 4.5, 0.0))
-    requests: list[str] = []
-
-    class Handler(http.server.SimpleHTTPRequestHandler):
-        def log_message(self, *args: object) -> None:
-            requests.append(self.path)
-
-    handler = functools.partial(Handler, directory=str(root))
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    try:
-        yield f"http://127.0.0.1:{server.server_address[1]}", tmp_path / "cache", requests
-    finally:
-        server.shutdown()
-        server.server_close()
+    with serve(root) as (url, requests):
+        yield url, tmp_path / "cache", requests
 
 
 def test_phoenix_download_cache_checksum_interpolate(phoenix_server) -> None:  # type: ignore[no-untyped-def]
