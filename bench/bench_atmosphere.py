@@ -12,14 +12,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import resource
-import tempfile
 import time
-from pathlib import Path
 
+from bench._data import scratch_data_dir
 from engine.atmosphere.products import telluric_product
-from engine.atmosphere.synthesis import SYNTHESIS_SOURCES
-from engine.data import SOURCES, DataDir, build_products, ensure_source
-from service.config import default_data_root
+from engine.data import build_products
 
 
 def main() -> None:
@@ -29,12 +26,7 @@ def main() -> None:
     ap.add_argument("--min-nm", type=float, default=350.0)
     ap.add_argument("--max-nm", type=float, default=2500.0)
     args = ap.parse_args()
-    real = DataDir(default_data_root())
-    with tempfile.TemporaryDirectory() as tmp:
-        data = DataDir(Path(tmp))
-        (data.root / "raw").mkdir(parents=True)
-        for sid in SYNTHESIS_SOURCES:
-            data.raw(sid).symlink_to(ensure_source(SOURCES[sid], real), target_is_directory=True)
+    with scratch_data_dir() as data:
         product = telluric_product(args.site, args.month)
         product = dataclasses.replace(
             product, params={**product.params, "min_nm": args.min_nm, "max_nm": args.max_nm}

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -25,10 +24,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from engine.atmosphere.synthesis import SYNTHESIS_SOURCES
+from bench._data import scratch_data_dir
 from engine.atmosphere.validation_optical import OPTICAL_BANDS, molecfit_optical
-from engine.data import SOURCES, DataDir, ensure_source
-from service.config import default_data_root
 
 ZOOM_NM = {"O2 gamma": (627.6, 629.2), "O2 B": (687.6, 689.6), "O2 A": (763.2, 765.6),
            "H2O 720": (718.0, 719.5), "H2O 820": (822.0, 823.5), "H2O 900": (906.0, 907.5)}
@@ -93,12 +90,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("docs/figures"))
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    real = DataDir(default_data_root())
-    with tempfile.TemporaryDirectory() as tmp:
-        data = DataDir(Path(tmp))
-        (data.root / "raw").mkdir(parents=True)
-        for sid in SYNTHESIS_SOURCES:
-            data.raw(sid).symlink_to(ensure_source(SOURCES[sid], real), target_is_directory=True)
+    with scratch_data_dir() as data:
         r = molecfit_optical(data, args.reference / "molecfit_std_H2O_382-927nm.fits",
                              args.reference / "molecfit_std_O2_382-927nm.fits")
     print(f"reference resolving power (fitted in O2 B, held for every band): {r['resolving_power']:.0f}")

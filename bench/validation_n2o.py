@@ -11,13 +11,10 @@ tests) and prints the documentation's table as Markdown rows.
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 
-from engine.atmosphere.synthesis import SYNTHESIS_SOURCES
+from bench._data import scratch_data_dir
 from engine.atmosphere.validation_dry import N2O_BANDS, molecfit_n2o
-from engine.data import SOURCES, DataDir, ensure_source
-from service.config import default_data_root
 
 
 def main() -> None:
@@ -25,12 +22,7 @@ def main() -> None:
     ap.add_argument("--reference", type=Path, required=True,
                     help="folder holding molecfit_std_N2O_994-2483nm.fits")
     args = ap.parse_args()
-    real = DataDir(default_data_root())
-    with tempfile.TemporaryDirectory() as tmp:
-        data = DataDir(Path(tmp))
-        (data.root / "raw").mkdir(parents=True)
-        for sid in SYNTHESIS_SOURCES:
-            data.raw(sid).symlink_to(ensure_source(SOURCES[sid], real), target_is_directory=True)
+    with scratch_data_dir() as data:
         r = molecfit_n2o(data, args.reference / "molecfit_std_N2O_994-2483nm.fits")
     obs = r["observation"]
     print(f"reference: airmass {obs['airmass']:.3f}, surface pressure {obs['pressure_hpa']:.1f} hPa; "
