@@ -4,9 +4,7 @@ bit-identical to the local pool."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -14,7 +12,7 @@ import pytest
 
 from service.cli import main
 from service.config import ENV_DATA, ENV_SCHEDULER, ServiceSettings, get_data_dir
-from tests.client.conftest import REPO, free_port, stop, wait_healthy
+from tests.client.conftest import serve
 from tests.service.conftest import follow
 from tests.service.test_cli_simulate import ARGS, BODY
 
@@ -68,26 +66,14 @@ def test_service_runs_simulations_on_the_scheduler(tmp_path: Path, monkeypatch: 
     expected = _cli_budget(tmp_path / "local", monkeypatch, capsys)
     with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
                                   dashboard_address=None) as cluster:
-        port = free_port()
-        env = {**os.environ, ENV_DATA: str(tmp_path / "served"), ENV_SCHEDULER: cluster.scheduler_address}
-        log = open(tmp_path / "server.log", "wb")
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--analytic-inputs", "--host", "127.0.0.1",
-             "--port", str(port), "--log-level", "warning"],
-            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
-        )
-        url = f"http://127.0.0.1:{port}"
-        try:
-            wait_healthy(url, proc)
-            with httpx.Client(base_url=url, timeout=30.0) as c:
-                r = c.post("/v1/budgets", json=BODY)
-                assert r.status_code == 202, r.text
-                job = follow(c, r.headers["location"])
-                assert job["state"] == "done", job
-                served = c.get(job["result_url"]).json()
+        live = contextmanager(serve)(tmp_path / "served", tmp_path / "server.log",
+                                     {ENV_SCHEDULER: cluster.scheduler_address})
+        with live as url, httpx.Client(base_url=url, timeout=30.0) as c:
+            r = c.post("/v1/budgets", json=BODY)
+            assert r.status_code == 202, r.text
+            job = follow(c, r.headers["location"])
+            assert job["state"] == "done", job
+            served = c.get(job["result_url"]).json()
             ran = cluster.scheduler.task_prefixes  # the per-order tasks went through the cluster
             assert "run_split" in ran, sorted(ran)
-        finally:
-            stop(proc)
-            log.close()
     assert served == expected
