@@ -156,32 +156,47 @@ def _shift_gradient(v, q0, w, dw, t, tau, state, cfit, fit_idx, q, out):  # type
         qk = q[k]
         st = state[k]
         gd = 0.0
-        for f in range(nf):
-            acc[f] = 0.0
-        if nt == 6:  # quintic: the six rows of V read once for S and S'
+        if nt == 6 and nf <= 3:  # quintic, up to three fitted species: every sum in a register
             r0, r1, r2, r3, r4, r5 = v[j], v[j + 1], v[j + 2], v[j + 3], v[j + 4], v[j + 5]
             w0, w1, w2, w3, w4, w5 = w[k, 0], w[k, 1], w[k, 2], w[k, 3], w[k, 4], w[k, 5]
             e0, e1, e2, e3, e4, e5 = dw[k, 0], dw[k, 1], dw[k, 2], dw[k, 3], dw[k, 4], dw[k, 5]
+            # absent species read the first row (any row) and are not written below
+            ta = tau[st, fit_idx[0]] if nf > 0 else tau[st, 0]
+            tb = tau[st, fit_idx[1]] if nf > 1 else ta
+            tc = tau[st, fit_idx[2]] if nf > 2 else ta
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
             for i in range(n):
                 a0, a1, a2, a3, a4, a5 = r0[i], r1[i], r2[i], r3[i], r4[i], r5[i]
                 tq = tk[i] * qk[i]
                 gd += (e0 * a0 + e1 * a1 + e2 * a2 + e3 * a3 + e4 * a4 + e5 * a5) * tq
                 stq = (w0 * a0 + w1 * a1 + w2 * a2 + w3 * a3 + w4 * a4 + w5 * a5) * tq
-                for f in range(nf):
-                    acc[f] += stq * tau[st, fit_idx[f], i]
-        else:  # any order
-            for i in range(n):
-                s = 0.0
-                d = 0.0
-                for m in range(nt):
-                    a = v[j + m, i]
-                    s += w[k, m] * a
-                    d += dw[k, m] * a
-                tq = tk[i] * qk[i]
-                gd += d * tq
-                stq = s * tq
-                for f in range(nf):
-                    acc[f] += stq * tau[st, fit_idx[f], i]
+                g0 += stq * ta[i]
+                g1 += stq * tb[i]
+                g2 += stq * tc[i]
+            out[k, 0] = gd
+            if nf > 0:
+                out[k, 1] = -cfit[k, 0] * g0
+            if nf > 1:
+                out[k, 2] = -cfit[k, 1] * g1
+            if nf > 2:
+                out[k, 3] = -cfit[k, 2] * g2
+            continue
+        for f in range(nf):
+            acc[f] = 0.0
+        for i in range(n):  # any order or number of species
+            s = 0.0
+            d = 0.0
+            for m in range(nt):
+                a = v[j + m, i]
+                s += w[k, m] * a
+                d += dw[k, m] * a
+            tq = tk[i] * qk[i]
+            gd += d * tq
+            stq = s * tq
+            for f in range(nf):
+                acc[f] += stq * tau[st, fit_idx[f], i]
         out[k, 0] = gd
         for f in range(nf):
             out[k, 1 + f] = -cfit[k, f] * acc[f]

@@ -1,0 +1,104 @@
+"""The compiled kernels equal the numpy expressions they fuse (``engine.sim._kernels``).
+
+Every specialised path is checked against the plain expression of its docstring on
+random arrays: the quintic and cubic B-spline shifts (six and four taps) with 0 to 4
+fitted species, so the register-held sums for up to three species and the general
+loop both run.  The gradient is also checked against the definition it replaces,
+``J r`` with the Jacobian columns taken through the LSF operator ``K`` (the adjoint
+identity ``<K x, r> = <x, K^T r>``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.sim._kernels import optical_depth, shift_gradient, shifted_blocks
+from engine.sim.orders import BandedLSF, OrderGeometry, order_geometry, shift_taps, shift_weights
+
+
+def _arrays(order: int, nf: int, seed: int = 3) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    n, nn, ns, n_states = 300, 5, 6, 3
+    nt = shift_taps(order).size
+    v = rng.uniform(0.2, 1.0, (nt + 6, n))
+    delta = rng.uniform(0.0, 5.0, nn)
+    j = np.floor(delta).astype(np.int64)
+    w, dw = shift_weights(delta - j, order)
+    q0 = np.minimum(j, v.shape[0] - nt)
+    tau = rng.uniform(0.0, 2.0, (n_states, ns, n)).astype(np.float32)
+    state = rng.integers(0, n_states, nn)
+    fit_idx = np.sort(rng.choice(ns, nf, replace=False)).astype(np.int64)
+    cfit = rng.uniform(0.5, 3.0, (nn, nf))
+    t = np.exp(-rng.uniform(0.0, 3.0, (nn, n)))
+    q = rng.normal(size=(nn, n))
+    return dict(v=v, q0=q0, w=w, dw=dw, t=t, tau=tau, state=state, cfit=cfit, fit_idx=fit_idx, q=q)
+
+
+def _plain(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``S T``, ``S' T`` and ``S T cfit tau`` per night by plain numpy."""
+    nt = a["w"].shape[1]
+    rows = [a["v"][q: q + nt] for q in a["q0"]]
+    s = np.stack([w @ r for w, r in zip(a["w"], rows)])
+    d = np.stack([dw @ r for dw, r in zip(a["dw"], rows)])
+    tau_fit = a["tau"][a["state"]][:, a["fit_idx"]].astype(np.float64)  # (nights, nf, n)
+    cols = (s * a["t"])[:, None, :] * a["cfit"][:, :, None] * tau_fit
+    return s * a["t"], d * a["t"], cols
+
+
+@pytest.mark.parametrize("order", [3, 5])
+@pytest.mark.parametrize("nf", [0, 1, 2, 3, 4])
+def test_shift_gradient_equals_its_expression(order: int, nf: int) -> None:
+    a = _arrays(order, nf)
+    st, sdt, cols = _plain(a)
+    got = shift_gradient(a["v"], a["q0"], a["w"], a["dw"], a["t"], a["tau"], a["state"], a["cfit"],
+                         a["fit_idx"], a["q"])
+    want = np.concatenate([np.einsum("ni,ni->n", sdt, a["q"])[:, None],
+                           -np.einsum("nfi,ni->nf", cols, a["q"])], axis=1)
+    assert got.shape == (a["q0"].size, 1 + nf)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("order", [3, 5])
+@pytest.mark.parametrize("nf", [0, 2, 4])
+def test_shifted_blocks_equal_their_expression(order: int, nf: int) -> None:
+    a = _arrays(order, nf)
+    st, sdt, cols = _plain(a)
+    got = shifted_blocks(a["v"], a["q0"], a["w"], a["dw"], a["t"], a["tau"], a["state"], a["cfit"],
+                         a["fit_idx"], True)
+    np.testing.assert_allclose(got[:, 0], st, rtol=1e-13)
+    np.testing.assert_allclose(got[:, 1], sdt, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(got[:, 2:], cols, rtol=1e-13)
+    model = shifted_blocks(a["v"], a["q0"], a["w"], a["dw"], a["t"], a["tau"], a["state"], a["cfit"],
+                           a["fit_idx"], False)
+    np.testing.assert_array_equal(model[:, 0], got[:, 0])
+
+
+def test_optical_depth_equals_its_expression() -> None:
+    a = _arrays(5, 0)
+    coeff = np.random.default_rng(1).uniform(0.0, 2.0, (a["state"].size, a["tau"].shape[1]))
+    coeff[0, 2] = 0.0  # a skipped species
+    want = np.einsum("ns,nsi->ni", coeff, a["tau"][a["state"]].astype(np.float64))
+    np.testing.assert_allclose(optical_depth(a["tau"], a["state"], coeff), want, rtol=1e-13)
+    np.testing.assert_allclose(optical_depth(a["tau"][:, :4], a["state"], coeff[:, :4]),
+                               want - np.einsum("ns,nsi->ni", coeff[:, 4:],
+                                                a["tau"][a["state"], 4:].astype(np.float64)), rtol=1e-12)
+
+
+def test_the_gradient_is_j_r_through_the_lsf() -> None:
+    """``shift_gradient`` of ``q = K^T r`` equals ``J r`` with ``J`` = the columns through ``K``."""
+    geom: OrderGeometry = order_geometry(0, 1500.0, 1500.4, 120_000.0, 3.0, 1e-6, 4.0)
+    lsf = BandedLSF(geom, 1e-6, 4.0)
+    n = geom.seg_n
+    a = _arrays(5, 2)
+    rng = np.random.default_rng(7)
+    a["v"] = rng.uniform(0.2, 1.0, (a["v"].shape[0], n))
+    a["tau"] = rng.uniform(0.0, 2.0, (3, 6, n)).astype(np.float32)
+    a["t"] = np.exp(-rng.uniform(0.0, 3.0, (a["q0"].size, n)))
+    st, sdt, cols = _plain(a)
+    r = rng.normal(size=(a["q0"].size, geom.n_pix))
+    got = shift_gradient(a["v"], a["q0"], a["w"], a["dw"], a["t"], a["tau"], a["state"], a["cfit"],
+                         a["fit_idx"], lsf.adjoint(r))
+    jac = np.concatenate([lsf(sdt)[:, None], -np.stack([lsf(c) for c in cols])], axis=1)
+    want = np.einsum("npi,ni->np", jac, r)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
