@@ -469,7 +469,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
                    month: NDArray[np.int64], fit: NDArray[np.bool_], delta0: FloatArray, max_iter: int,
                    tol_delta: float, stats: _FMStats, chord_first: bool = False,
                    alpha0: FloatArray | None = None, batch: int = 8,
-                   clock: _Clock | None = None, stage: str = "fm") -> tuple[FloatArray, FloatArray]:
+                   clock: _Clock | None = None, stage: str = "fm",
+                   exact_start: bool = False) -> tuple[FloatArray, FloatArray]:
     """Least-squares fit of (delta, alpha_fit) for every night of an order.
 
     The result is each night's least-squares optimum, the root of the exact gradient
@@ -492,6 +493,13 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
       K); their fixed point ``J_frozen^T r = 0`` is the optimum where ``r = 0``, so a fit
       whose converged residual is rounding noise stops there; any other, or a chord
       whose steps shrink less than 10x per step, goes on with quasi-Newton steps.
+
+    * ``exact_start`` (the perfect model without noise, started at the simulated shift):
+      the start may be the optimum itself.  One model evaluation (one row through K)
+      comes first, and a night whose residual there is rounding noise
+      (``|r|^2 <= 1e-24 |obs|^2``) stops at its start: ``|r|^2 >= 0`` everywhere, so no
+      other point fits better.  This certificate replaces the first Jacobian (``2 +
+      n_fit`` rows) of every such night.
 
     A step that raised the residual is halved and re-evaluated with the exact gradient.
     ``alpha0`` (nights x species) starts the fitted strengths (default 1).  All nights
@@ -523,6 +531,10 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
 
     ev = _Evaluator(lsf, shifter, obs, tau, coeff, state, fit_idx, theta, batch, clock, stage)
     normal, cost_all, grad = ev.normal, ev.cost, ev.grad
+    if exact_start:  # the start certified as the optimum where its residual is rounding noise
+        with np.errstate(over="ignore", invalid="ignore"):
+            ev.evaluate(np.arange(nn), False)
+        active &= ~(cost_all <= exact_fit)
 
     for it in range(max_iter + 1):
         idx = np.flatnonzero(active)
@@ -785,7 +797,8 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
             lsf, shifter, obs_all, task.tau_mismatch if mism else task.tau_true,
             task.scale_mismatch if mism else task.scale_true,
             task.state_mismatch if mism else task.state_true, fit[name], delta0, task.fm_max_iter, tol_delta,
-            stats[name], chord_first=not mism, alpha0=alpha0, clock=clock, stage=f"fm:{name}")
+            stats[name], chord_first=not mism, alpha0=alpha0, clock=clock, stage=f"fm:{name}",
+            exact_start=not mism and fm_start == "truth" and task.noise_snr == 0.0)
         deltas[name][:] = d_fm
         for c0 in range(0, nn, chunk):
             sl = slice(c0, min(c0 + chunk, nn))
