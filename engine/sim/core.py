@@ -72,6 +72,7 @@ _CHORD_RATE = 0.1  # a chord step not 10x shorter than the last: the chord stops
 _FULL, _CHORD, _QUASI = 0, 1, 2  # forward-model step kinds (see _forward_model)
 _MAX_STEP = 2.0  # samples: largest velocity step of one Gauss-Newton iteration (0.6 km/s)
 _MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
+OD_MAX = -math.log(np.finfo(np.float64).tiny)
 
 
 @dataclass(frozen=True)
@@ -426,6 +427,7 @@ class _Evaluator:
             st = self.state[sel]
             self.clock(self.stage + ":native")
             od = optical_depth(self.tau, st, strength_all[part])
+            np.minimum(od, OD_MAX, out=od)
             t: FloatArray = np.exp(np.negative(od, out=od), out=od)
             taps = (q0_all[part], w_all[part], dw_all[part])
             blocks = shifted_blocks(self.shifter.v, *taps, t, self.tau, st, self.cfit[sel], self.fit_idx,
@@ -766,7 +768,7 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
         tsum += tconv.sum(axis=0)
         depth_pix = 1.0 - tconv
         max_depth = max(max_depth, float(depth_pix.max()))
-        bins = np.clip(np.digitize(depth_pix, edges) - 1, 0, N_DEPTH_BINS - 1)
+        bins = _depth_bins(depth_pix, edges)
         bins_all[sl] = bins
         resid_count += np.bincount(bins.ravel(), minlength=N_DEPTH_BINS)
         for name in ccf_names:
@@ -853,6 +855,20 @@ def _alpha0(task: OrderTask, t_mean: FloatArray) -> FloatArray:
             s_m = task.scale_mismatch[sel]
             out[sel] = np.divide(task.scale_true[sel] * ratio, s_m, out=np.ones_like(s_m), where=s_m > 0.0)
     return out
+
+
+def _depth_bins(depth: FloatArray, edges: FloatArray) -> NDArray[np.intp]:
+    """``clip(digitize(depth, edges) - 1, 0, n - 1)`` for uniform ``edges`` on [0, 1], without a search.
+
+    ``floor(n x)`` is the bin to within one (rounding of ``n x`` against ``edges``); one
+    comparison with each neighbouring edge makes it exact, the same bin as
+    :func:`numpy.digitize` (tested on the edges and their neighbouring doubles).
+    """
+    n = edges.size - 1
+    b = np.clip(np.floor(depth * n), 0, n - 1).astype(np.intp)
+    b -= depth < edges[b]
+    b += depth >= edges[b + 1]
+    return np.clip(b, 0, n - 1, out=b)
 
 
 def _divide(obs: FloatArray, tconv: FloatArray) -> FloatArray:

@@ -126,3 +126,16 @@ def test_unknown_fm_start_is_refused() -> None:
     task = _tasks(cfg, star_lines_per_nm=3.0, telluric_lines_per_nm=1.0)[0]
     with pytest.raises(ValueError, match="fm_start"):
         run_order(task, fm_start="zero")
+
+
+def test_depth_bins_equal_digitize() -> None:
+    """The residual-statistics bins without a search are numpy.digitize's, edges and their neighbours included."""
+    from engine.sim.core import N_DEPTH_BINS, _depth_bins
+
+    edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
+    rng = np.random.default_rng(5)
+    x = np.concatenate([edges, np.nextafter(edges, 2.0), np.nextafter(edges, -1.0), rng.random(20_000) ** 4,
+                        [-1e-3, -0.0, 1.0, 1.5]])
+    want = np.clip(np.digitize(x, edges) - 1, 0, N_DEPTH_BINS - 1)
+    np.testing.assert_array_equal(_depth_bins(x, edges), want)
+    np.testing.assert_array_equal(_depth_bins(x.reshape(4, -1), edges), want.reshape(4, -1))
