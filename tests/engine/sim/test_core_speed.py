@@ -134,7 +134,7 @@ def test_depth_bins_equal_digitize() -> None:
 
     edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
     rng = np.random.default_rng(5)
-    x = np.concatenate([edges, np.nextafter(edges, 2.0), np.nextafter(edges, -1.0), rng.random(20_000) ** 4,
+    x = np.concatenate([edges, np.nextafter(edges, 2.0), np.nextafter(edges, -1.0), rng.random(20_003) ** 4,
                         [-1e-3, -0.0, 1.0, 1.5]])
     want = np.clip(np.digitize(x, edges) - 1, 0, N_DEPTH_BINS - 1)
     np.testing.assert_array_equal(_depth_bins(x, edges), want)
