@@ -19,7 +19,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["gather_matvec", "gauss_newton_pieces", "optical_depth", "shifted_blocks"]
+__all__ = ["gather_matvec", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
+           "shifted_blocks"]
 
 
 @njit(cache=True, nogil=True)
@@ -222,6 +223,36 @@ def shift_gradient(v: NDArray[np.float64], q0: NDArray[np.int64], w: NDArray[np.
                     np.ascontiguousarray(dw), np.ascontiguousarray(t), tau,
                     np.ascontiguousarray(state, dtype=np.int64), np.ascontiguousarray(cfit),
                     np.ascontiguousarray(fit_idx, dtype=np.int64), np.ascontiguousarray(q), out)
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # a sum of squares: vectorised
+def _residuals(model, obs, rows, resid, cost, out):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    n = obs.shape[1]
+    for k in range(rows.size):
+        g = rows[k]
+        o = obs[g]
+        m = model[k]
+        r = resid[g]
+        ok = out[k]
+        acc = 0.0
+        for i in range(n):
+            x = o[i] - m[i]
+            r[i] = x
+            ok[i] = x
+            acc += x * x
+        cost[g] = acc
+
+
+def residuals(model: NDArray[np.float64], obs: NDArray[np.float64], rows: NDArray[np.int64],
+              resid: NDArray[np.float64], cost: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Residuals ``obs[g] - model[k]`` of nights ``g = rows[k]`` in one pass.
+
+    Writes ``resid[g]`` and ``cost[g] = |resid[g]|^2`` and returns the residual rows as
+    one contiguous array (for the back projection ``K^T r``).
+    """
+    out = np.empty((rows.size, obs.shape[1]))
+    _residuals(model, obs, np.ascontiguousarray(rows, dtype=np.int64), resid, cost, out)
     return out
 
 

@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 from engine.constants import C_M_S
-from engine.sim._kernels import gauss_newton_pieces, optical_depth, shift_gradient, shifted_blocks
+from engine.sim._kernels import gauss_newton_pieces, optical_depth, residuals, shift_gradient, shifted_blocks
 from engine.sim.orders import BandedLSF, OrderGeometry, shift_taps, shift_weights
 
 __all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
@@ -457,9 +457,7 @@ class _Evaluator:
         lsf = self.lsf
         for sel, t, blocks, taps in self._batches(nights, 4 * self.batch, False):
             self.clock(self.stage + ":K")
-            r = np.subtract(self.obs[sel], lsf(blocks[:, 0]))
-            self.resid[sel] = r
-            self.cost[sel] = np.einsum("ij,ij->i", r, r)
+            r = residuals(lsf(blocks[:, 0]), self.obs, sel, self.resid, self.cost)
             q = lsf.adjoint(r)
             self.clock(self.stage + ":native")
             self.grad[sel] = shift_gradient(self.shifter.v, *taps, t, self.tau, self.state[sel],
@@ -643,13 +641,19 @@ def _solve_scaled(a: FloatArray, b: FloatArray) -> FloatArray:
 
 def _species_depth(lsf: BandedLSF, tau: TauArray, coeff: FloatArray,
                    month: NDArray[np.int64]) -> FloatArray:
-    """Max over nights of each species' LSF-convolved depth ``1 - K exp(-a_max tau)``."""
-    depth = np.zeros(tau.shape[1])
-    for m in np.unique(month):
+    """Max over nights of each species' LSF-convolved depth ``1 - K exp(-a_max tau)``.
+
+    ``a_max`` the largest strength of each state's nights; every state's rows go
+    through K in one call.
+    """
+    states = np.unique(month)
+    ns = tau.shape[1]
+    rows = np.empty((states.size * ns, tau.shape[2]))
+    for i, m in enumerate(states):
         amax = coeff[month == m].max(axis=0)
-        conv = lsf(np.exp(-amax[:, None] * tau[m - 1].astype(np.float64, copy=False)))
-        depth = np.maximum(depth, 1.0 - conv.min(axis=1))
-    return depth
+        np.multiply(-amax[:, None], tau[m - 1], out=rows[i * ns: (i + 1) * ns])
+    conv = lsf(np.exp(rows, out=rows))
+    return np.asarray(np.max(1.0 - conv.min(axis=1).reshape(states.size, ns), axis=0, initial=0.0))
 
 
 # --------------------------------------------------------------------------- the unit of work

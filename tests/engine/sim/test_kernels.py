@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.sim._kernels import optical_depth, shift_gradient, shifted_blocks
+from engine.sim._kernels import optical_depth, residuals, shift_gradient, shifted_blocks
 from engine.sim.orders import BandedLSF, OrderGeometry, order_geometry, shift_taps, shift_weights
 
 
@@ -102,3 +102,15 @@ def test_the_gradient_is_j_r_through_the_lsf() -> None:
     jac = np.concatenate([lsf(sdt)[:, None], -np.stack([lsf(c) for c in cols])], axis=1)
     want = np.einsum("npi,ni->np", jac, r)
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
+
+
+def test_residuals_equal_their_expression() -> None:
+    rng = np.random.default_rng(11)
+    obs, model = rng.normal(size=(7, 50)), rng.normal(size=(3, 50))
+    rows = np.array([5, 0, 3])
+    resid, cost = np.zeros_like(obs), np.full(7, -1.0)
+    out = residuals(model, obs, rows, resid, cost)
+    np.testing.assert_array_equal(out, obs[rows] - model)
+    np.testing.assert_array_equal(resid[rows], out)
+    assert not resid[[1, 2, 4, 6]].any() and np.all(cost[[1, 2, 4, 6]] == -1.0)
+    np.testing.assert_allclose(cost[rows], np.sum(out * out, axis=1), rtol=1e-13)
