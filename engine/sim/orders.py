@@ -299,20 +299,22 @@ class BandedLSF:
         return out if np.ndim(y) == 2 else out[0]
 
     def _build_adjoint(self, cols: int) -> list[tuple[int, int, int, int, FloatArray]]:
+        """Blocks ``(c0, c1, p0, p1, a)`` of ``K^T``: native columns ``c0:c1`` from pixels ``p0:p1``.
+
+        Every LSF weight ``w[j, k]`` (pixel ``j``, native column ``c = lo[j] + k``) lands in
+        block ``c // cols`` at row ``j - p0`` and column ``c - c0``, all in one assignment.
+        """
         lo, w = self._lo, self._w
         width = w.shape[1]
-        taps = np.arange(width)
-        blocks = []
-        for c0 in range(0, self.n_native, cols):
-            c1 = min(c0 + cols, self.n_native)
-            p0 = int(np.searchsorted(lo + width, c0, side="right"))
-            p1 = int(np.searchsorted(lo, c1, side="left"))
-            if p1 <= p0:
-                continue
-            jj = np.arange(p0, p1)
-            cc = lo[jj, None] + taps[None, :] - c0
-            inside = (cc >= 0) & (cc < c1 - c0)
-            a = np.zeros((p1 - p0, c1 - c0))
-            a[np.broadcast_to((jj - p0)[:, None], cc.shape)[inside], cc[inside]] = w[p0:p1][inside]
-            blocks.append((c0, c1, p0, p1, a))
-        return blocks
+        c0 = np.arange(0, self.n_native, cols)
+        c1 = np.minimum(c0 + cols, self.n_native)
+        p0 = np.searchsorted(lo + width, c0, side="right")
+        p1 = np.searchsorted(lo, c1, side="left")
+        col = lo[:, None] + np.arange(width)[None, :]
+        blk = col // cols
+        rows = np.broadcast_to(np.arange(lo.size)[:, None], col.shape) - p0[blk]
+        a = np.zeros((c0.size, max(int(np.max(p1 - p0)), 1), cols))
+        a[blk, rows, col - c0[blk]] = w
+        return [(int(c0[b]), int(c1[b]), int(p0[b]), int(p1[b]),
+                 np.ascontiguousarray(a[b, : p1[b] - p0[b], : c1[b] - c0[b]]))
+                for b in range(c0.size) if p1[b] > p0[b]]
