@@ -9,17 +9,25 @@ results agree to rounding (``tests/engine/sim/test_core_speed.py`` compares agai
 the plain numpy implementation).  ``exp`` stays in numpy: its SIMD exponential is
 ~5x faster than a scalar libm call in a compiled loop.
 
+The LSF operator's blocks are BLAS ``dgemm`` calls made from a compiled loop
+(:func:`blocked_matmul`, through SciPy's ``cython_blas``): the same GEMMs as
+``np.matmul`` on each block, without ~1.3 us of Python and numpy dispatch per block
+(~45 % of K at 32 rows, where K has ~190 blocks and K^T ~270).
+
 Compiled on first use and cached next to this module (``cache=True``): a fresh
 process pays ~0.1 s to load them, a fresh install ~5 s once to compile.
 """
 
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
 from numba import njit
+from numba.extending import get_cython_function_address
 from numpy.typing import NDArray
 
-__all__ = ["gather_matvec", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
+__all__ = ["blocked_matmul", "gather_matvec", "pack_blocks", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
            "shifted_blocks"]
 
 
@@ -336,3 +344,55 @@ def gauss_newton_pieces(kx: NDArray[np.float64], obs: NDArray[np.float64], rows:
     """
     _gauss_newton_pieces(kx, obs, np.ascontiguousarray(rows, dtype=np.int64), with_jac, jac, normal,
                          resid, cost, grad)
+
+
+#: SciPy's BLAS ``dgemm`` (Fortran interface, column-major), called from compiled code.
+_DGEMM = ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * 13))(
+    get_cython_function_address("scipy.linalg.cython_blas", "dgemm"))
+
+
+@njit(cache=True, nogil=True)
+def _blocked_matmul(dgemm, x, out, mats, meta):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    n = x.shape[0]
+    ints = np.empty(6, dtype=np.int32)  # m, n, k, lda, ldb, ldc
+    scal = np.array([1.0, 0.0])  # alpha, beta
+    trans = np.array([78, 78], dtype=np.uint8)  # "N", "N"
+    ints[1] = n
+    ints[4] = x.strides[0] // 8 if n > 1 else x.shape[1]
+    ints[5] = out.strides[0] // 8 if n > 1 else out.shape[1]
+    for b in range(meta.shape[0]):
+        o0, o1, i0, i1, off = meta[b, 0], meta[b, 1], meta[b, 2], meta[b, 3], meta[b, 4]
+        # row-major out[:, o0:o1] = x[:, i0:i1] @ M is column-major out^T = M^T x^T
+        ints[0] = o1 - o0
+        ints[2] = i1 - i0
+        ints[3] = o1 - o0
+        dgemm(trans.ctypes, trans.ctypes, ints[0:].ctypes, ints[1:].ctypes, ints[2:].ctypes, scal[0:].ctypes,
+              mats[off:].ctypes, ints[3:].ctypes, x[0, i0:].ctypes, ints[4:].ctypes, scal[1:].ctypes,
+              out[0, o0:].ctypes, ints[5:].ctypes)
+
+
+def pack_blocks(blocks: list[tuple[int, int, int, int, NDArray[np.float64]]]
+                ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """``(o0, o1, i0, i1, M)`` blocks as one buffer of the row-major ``M`` and a table of offsets."""
+    mats = np.concatenate([np.ascontiguousarray(m, dtype=np.float64).ravel() for *_, m in blocks])
+    sizes = np.array([m.size for *_, m in blocks], dtype=np.int64)
+    meta = np.column_stack([np.array([b[:4] for b in blocks], dtype=np.int64).reshape(-1, 4),
+                            np.concatenate([[0], np.cumsum(sizes)[:-1]])])
+    return mats, np.ascontiguousarray(meta, dtype=np.int64)
+
+
+def blocked_matmul(x: NDArray[np.float64], out: NDArray[np.float64], mats: NDArray[np.float64],
+                   meta: NDArray[np.int64]) -> NDArray[np.float64]:
+    """``out[:, o0:o1] = x[:, i0:i1] @ M`` for every block of :func:`pack_blocks` (BLAS dgemm).
+
+    ``x`` has shape (n, n_in) with unit column stride (any row stride: views of the
+    forward model's column blocks need no copy), ``out`` (n, n_out) C-contiguous;
+    columns of ``out`` that no block writes are left as they are.
+    """
+    if x.dtype != np.float64 or x.strides[1] != 8 or (x.shape[0] > 1 and x.strides[0] < 8 * x.shape[1]):
+        x = np.ascontiguousarray(x, dtype=np.float64)
+    if not out.flags.c_contiguous or out.dtype != np.float64:
+        raise ValueError("blocked_matmul: out must be a C-contiguous float64 array")
+    if x.shape[0] and meta.shape[0]:
+        _blocked_matmul(_DGEMM, x, out, mats, meta)
+    return out

@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 from scipy.interpolate import BSpline
 
 from engine.constants import C_KM_S
+from engine.sim._kernels import blocked_matmul, pack_blocks
 
 __all__ = [
     "BandedLSF",
@@ -273,13 +274,17 @@ class BandedLSF:
             for j in range(b0, b1):
                 m[lo[j] - c0: lo[j] - c0 + width, j - b0] = w[j]
             self.blocks.append((b0, b1, c0, c1, m))
+        self._packed = pack_blocks(self.blocks)
+        self._adjoint_packed: tuple[FloatArray, NDArray[np.int64]] | None = None
 
     def __call__(self, x: FloatArray) -> FloatArray:
-        """``K`` applied to each row of ``x`` (shape (n, n_native)) -> (n, n_pix)."""
+        """``K`` applied to each row of ``x`` (shape (n, n_native)) -> (n, n_pix).
+
+        One BLAS GEMM per block, from a compiled loop (:func:`engine.sim._kernels.blocked_matmul`).
+        """
         x2 = np.atleast_2d(x)
         out = np.empty((x2.shape[0], self.n_pix))
-        for b0, b1, c0, c1, m in self.blocks:
-            np.matmul(x2[:, c0:c1], m, out=out[:, b0:b1])
+        blocked_matmul(x2, out, *self._packed)
         return out if np.ndim(x) == 2 else out[0]
 
     def adjoint(self, y: FloatArray) -> FloatArray:
@@ -290,12 +295,12 @@ class BandedLSF:
         whatever the number of fitted parameters.  Applied like ``K``: dense blocks of 32
         native columns and the pixels that reach them, one GEMM each, no accumulation.
         """
-        if self._adjoint_blocks is None:
+        if self._adjoint_packed is None:
             self._adjoint_blocks = self._build_adjoint(32)
+            self._adjoint_packed = pack_blocks(self._adjoint_blocks)
         y2 = np.atleast_2d(y)
         out = np.zeros((y2.shape[0], self.n_native))
-        for c0, c1, p0, p1, a in self._adjoint_blocks:
-            np.matmul(y2[:, p0:p1], a, out=out[:, c0:c1])
+        blocked_matmul(y2, out, *self._adjoint_packed)
         return out if np.ndim(y) == 2 else out[0]
 
     def _build_adjoint(self, cols: int) -> list[tuple[int, int, int, int, FloatArray]]:

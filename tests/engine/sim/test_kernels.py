@@ -114,3 +114,23 @@ def test_residuals_equal_their_expression() -> None:
     np.testing.assert_array_equal(resid[rows], out)
     assert not resid[[1, 2, 4, 6]].any() and np.all(cost[[1, 2, 4, 6]] == -1.0)
     np.testing.assert_allclose(cost[rows], np.sum(out * out, axis=1), rtol=1e-13)
+
+
+def test_blocked_matmul_equals_matmul_per_block() -> None:
+    """BLAS dgemm from the compiled loop: the same products as ``np.matmul`` on each block."""
+    from engine.sim._kernels import blocked_matmul, pack_blocks
+
+    rng = np.random.default_rng(2)
+    blocks = [(0, 4, 3, 13, rng.random((10, 4))), (4, 10, 20, 32, rng.random((12, 6))),
+              (12, 13, 0, 40, rng.random((40, 1)))]
+    mats, meta = pack_blocks(blocks)
+    for x in (rng.random((5, 40)), rng.random((5, 3, 40))[:, 1], rng.random((1, 40)), rng.random((0, 40)),
+              rng.random((4, 40)).astype(np.float32), np.asfortranarray(rng.random((3, 40)))):
+        out = np.full((x.shape[0], 14), -7.0)
+        blocked_matmul(x, out, mats, meta)
+        xd = np.asarray(x, dtype=np.float64)
+        for o0, o1, i0, i1, m in blocks:
+            np.testing.assert_allclose(out[:, o0:o1], xd[:, i0:i1] @ m, rtol=1e-14)
+        np.testing.assert_array_equal(out[:, 10:12], -7.0)  # columns no block writes are left alone
+    with pytest.raises(ValueError, match="C-contiguous"):
+        blocked_matmul(rng.random((2, 40)), np.zeros((14, 2)).T, mats, meta)
