@@ -27,7 +27,7 @@ from numba import njit
 from numba.extending import get_cython_function_address
 from numpy.typing import NDArray
 
-__all__ = ["blocked_matmul", "gather_matvec", "pack_blocks", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
+__all__ = ["blocked_matmul", "depth_bins", "gather_matvec", "pack_blocks", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
            "shifted_blocks"]
 
 
@@ -232,6 +232,41 @@ def shift_gradient(v: NDArray[np.float64], q0: NDArray[np.int64], w: NDArray[np.
                     np.ascontiguousarray(state, dtype=np.int64), np.ascontiguousarray(cfit),
                     np.ascontiguousarray(fit_idx, dtype=np.int64), np.ascontiguousarray(q), out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _depth_bins(tconv, edges, bins, counts):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    n = edges.size - 1
+    worst = -np.inf
+    for k in range(tconv.shape[0]):
+        for i in range(tconv.shape[1]):
+            d = 1.0 - tconv[k, i]
+            if d != d:  # NaN: the largest depth and the last bin, as max and digitize give
+                worst = d
+                b = n - 1
+            else:
+                if d > worst:
+                    worst = d
+                b = min(max(int(np.floor(d * n)), 0), n - 1)
+                if d < edges[b]:
+                    b -= 1
+                elif d >= edges[b + 1]:
+                    b += 1
+                b = min(max(b, 0), n - 1)
+            bins[k, i] = b
+            counts[b] += 1.0
+    return worst
+
+
+def depth_bins(tconv: NDArray[np.float64], edges: NDArray[np.float64], bins: NDArray[np.intp],
+               counts: NDArray[np.float64]) -> float:
+    """Telluric depth ``1 - tconv`` of each pixel binned on uniform ``edges`` over [0, 1], one pass.
+
+    ``bins[k, i] = clip(digitize(1 - tconv[k, i], edges) - 1, 0, n - 1)`` (the same bin as
+    :func:`numpy.digitize`: ``floor(n d)`` and one comparison with each neighbouring edge),
+    adds each pixel to ``counts`` and returns the largest depth.
+    """
+    return float(_depth_bins(np.ascontiguousarray(tconv), edges, bins, counts))
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # a sum of squares: vectorised

@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 from engine.constants import C_M_S
-from engine.sim._kernels import gauss_newton_pieces, optical_depth, residuals, shift_gradient, shifted_blocks
+from engine.sim._kernels import depth_bins, gauss_newton_pieces, optical_depth, residuals, shift_gradient, shifted_blocks
 from engine.sim.orders import BandedLSF, OrderGeometry, shift_taps, shift_weights
 
 __all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
@@ -770,11 +770,7 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
             obs = obs + rng.standard_normal(obs.shape) * np.sqrt(np.maximum(obs, 0.0)) / task.noise_snr
         obs_all[sl] = obs
         tsum += tconv.sum(axis=0)
-        depth_pix = 1.0 - tconv
-        max_depth = max(max_depth, float(depth_pix.max()))
-        bins = _depth_bins(depth_pix, edges)
-        bins_all[sl] = bins
-        resid_count += np.bincount(bins.ravel(), minlength=N_DEPTH_BINS)
+        max_depth = max(max_depth, depth_bins(tconv, edges, bins_all[sl], resid_count))
         for name in ccf_names:
             clock(f"ccf:{name}")
             o = obs if name == "ccf_no_correction" else _divide(obs, tconv if name == "ccf_division"
@@ -859,20 +855,6 @@ def _alpha0(task: OrderTask, t_mean: FloatArray) -> FloatArray:
             s_m = task.scale_mismatch[sel]
             out[sel] = np.divide(task.scale_true[sel] * ratio, s_m, out=np.ones_like(s_m), where=s_m > 0.0)
     return out
-
-
-def _depth_bins(depth: FloatArray, edges: FloatArray) -> NDArray[np.intp]:
-    """``clip(digitize(depth, edges) - 1, 0, n - 1)`` for uniform ``edges`` on [0, 1], without a search.
-
-    ``floor(n x)`` is the bin to within one (rounding of ``n x`` against ``edges``); one
-    comparison with each neighbouring edge makes it exact, the same bin as
-    :func:`numpy.digitize` (tested on the edges and their neighbouring doubles).
-    """
-    n = edges.size - 1
-    b = np.clip(np.floor(depth * n), 0, n - 1).astype(np.intp)
-    b -= depth < edges[b]
-    b += depth >= edges[b + 1]
-    return np.clip(b, 0, n - 1, out=b)
 
 
 def _divide(obs: FloatArray, tconv: FloatArray) -> FloatArray:

@@ -130,12 +130,17 @@ def test_unknown_fm_start_is_refused() -> None:
 
 def test_depth_bins_equal_digitize() -> None:
     """The residual-statistics bins without a search are numpy.digitize's, edges and their neighbours included."""
-    from engine.sim.core import N_DEPTH_BINS, _depth_bins
+    from engine.sim._kernels import depth_bins
+    from engine.sim.core import N_DEPTH_BINS
 
     edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
     rng = np.random.default_rng(5)
-    x = np.concatenate([edges, np.nextafter(edges, 2.0), np.nextafter(edges, -1.0), rng.random(20_003) ** 4,
-                        [-1e-3, -0.0, 1.0, 1.5]])
-    want = np.clip(np.digitize(x, edges) - 1, 0, N_DEPTH_BINS - 1)
-    np.testing.assert_array_equal(_depth_bins(x, edges), want)
-    np.testing.assert_array_equal(_depth_bins(x.reshape(4, -1), edges), want.reshape(4, -1))
+    depth = np.concatenate([edges, np.nextafter(edges, 2.0), np.nextafter(edges, -1.0), rng.random(20_003) ** 4,
+                            [-1e-3, -0.0, 1.0, 1.5]]).reshape(4, -1)
+    tconv = 1.0 - depth
+    want = np.clip(np.digitize(1.0 - tconv, edges) - 1, 0, N_DEPTH_BINS - 1)
+    bins, counts = np.empty(tconv.shape, dtype=np.intp), np.zeros(N_DEPTH_BINS)
+    worst = depth_bins(tconv, edges, bins, counts)
+    np.testing.assert_array_equal(bins, want)
+    np.testing.assert_array_equal(counts, np.bincount(want.ravel(), minlength=N_DEPTH_BINS))
+    assert worst == np.max(1.0 - tconv)
