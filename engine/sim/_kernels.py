@@ -27,7 +27,7 @@ from numba import njit
 from numba.extending import get_cython_function_address
 from numpy.typing import NDArray
 
-__all__ = ["blocked_matmul", "depth_bins", "gather_matvec", "pack_blocks", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
+__all__ = ["blocked_matmul", "ccf_peaks", "depth_bins", "gather_matvec", "pack_blocks", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
            "shifted_blocks"]
 
 
@@ -431,3 +431,111 @@ def blocked_matmul(x: NDArray[np.float64], out: NDArray[np.float64], mats: NDArr
     if x.shape[0] and meta.shape[0]:
         _blocked_matmul(_DGEMM, x, out, mats, meta)
     return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _ccf_value_slope(p, g, n, j_lo, delta, coef, dcoef, tap0, w, dw):  # type: ignore[no-untyped-def]  # pragma: no cover
+    nt = coef.shape[0]
+    j = np.floor(delta)
+    phi = delta - j
+    for m in range(nt):  # Horner, as engine.sim.orders.shift_weights
+        acc = coef[m, 0]
+        for q in range(1, coef.shape[1]):
+            acc = acc * phi + coef[m, q]
+        w[m] = acc
+        acc = dcoef[m, 0]
+        for q in range(1, dcoef.shape[1]):
+            acc = acc * phi + dcoef[m, q]
+        dw[m] = acc
+    c0 = int(j) + tap0 - j_lo
+    num = 0.0
+    dnum = 0.0
+    den2 = 0.0
+    dden2 = 0.0
+    for m in range(nt):
+        pm = p[n, c0 + m]
+        num += w[m] * pm
+        dnum += dw[m] * pm
+        gw = 0.0
+        for k in range(nt):
+            gw += g[c0 + m, c0 + k] * w[k]
+        den2 += w[m] * gw
+        dden2 += dw[m] * gw
+    return num / np.sqrt(den2), dnum * den2 - num * dden2
+
+
+@njit(cache=True, nogil=True)
+def _ccf_peaks(p, g, j_lo, grid, coef, dcoef, tap0, max_iter, x, edge):  # type: ignore[no-untyped-def]  # pragma: no cover
+    nn, nk = grid.shape
+    nt = coef.shape[0]
+    w = np.empty(nt)
+    dw = np.empty(nt)
+    a = np.empty(nn)
+    b = np.empty(nn)
+    fa = np.empty(nn)
+    fb = np.empty(nn)
+    ok = np.empty(nn, dtype=np.bool_)
+    side = np.zeros(nn)
+    for n in range(nn):  # the best point of the coarse grid: the first of equal values (NaN first, as argmax)
+        best = 0
+        vbest, _ = _ccf_value_slope(p, g, n, j_lo, float(grid[n, 0]), coef, dcoef, tap0, w, dw)
+        for i in range(1, nk):
+            v, _ = _ccf_value_slope(p, g, n, j_lo, float(grid[n, i]), coef, dcoef, tap0, w, dw)
+            if vbest == vbest and (v != v or v > vbest):
+                best, vbest = i, v
+        last = 0
+        while grid[n, last] != grid[n, nk - 1]:
+            last += 1
+        k = float(grid[n, best])
+        a[n], b[n] = k - 2.0, k + 2.0
+        _, fa[n] = _ccf_value_slope(p, g, n, j_lo, a[n], coef, dcoef, tap0, w, dw)
+        _, fb[n] = _ccf_value_slope(p, g, n, j_lo, b[n], coef, dcoef, tap0, w, dw)
+        ok[n] = fa[n] > 0.0 and fb[n] < 0.0
+        edge[n] = best == 0 or best == last or not ok[n]
+        x[n] = 0.5 * (a[n] + b[n])
+    for _ in range(max_iter):  # Illinois on every night, until every bracket is closed
+        closed = True
+        flat = True
+        for n in range(nn):
+            if ok[n] and fa[n] != fb[n]:
+                xn = (a[n] * fb[n] - b[n] * fa[n]) / (fb[n] - fa[n])
+            else:
+                xn = 0.5 * (a[n] + b[n])
+            xn = min(max(xn, a[n]), b[n])
+            _, fx = _ccf_value_slope(p, g, n, j_lo, xn, coef, dcoef, tap0, w, dw)
+            x[n] = xn
+            if fx > 0.0:  # the root lies right of x: x becomes the new a
+                if side[n] == 1.0:
+                    fb[n] *= 0.5
+                a[n], fa[n] = xn, fx
+                side[n] = 1.0
+            else:
+                if side[n] == -1.0:
+                    fa[n] *= 0.5
+                b[n], fb[n] = xn, fx
+                side[n] = -1.0
+            closed &= (b[n] - a[n]) < 1e-13 * max(1.0, abs(xn)) + 1e-13
+            flat &= fx == 0.0
+        if closed or flat:
+            break
+
+
+def ccf_peaks(p: NDArray[np.float64], g: NDArray[np.float64], j_lo: int, grid: NDArray[np.int64],
+              coef: NDArray[np.float64], dcoef: NDArray[np.float64], tap0: int,
+              max_iter: int) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The CCF peak search of :func:`engine.sim.core.ccf_shift` for every night, compiled.
+
+    ``C(delta) = w^T P_J / sqrt(w^T G_J w)`` and its slope's sign ``dnum den2 - num dden2 / 2``
+    from the tap weights ``w`` (Horner on ``coef``, ``dcoef``: the B-spline pieces) at each
+    night's coarse ``grid`` points, the best of them, then Illinois on the 4-sample bracket
+    around it for at most ``max_iter`` rounds (all nights together: the loop ends when every
+    bracket is below 1e-13 samples, or every slope is zero).  Returns the shifts and the
+    edge flags (best point on a window edge, or no sign change in the bracket).
+    """
+    nn = grid.shape[0]
+    x = np.empty(nn)
+    edge = np.zeros(nn, dtype=np.bool_)
+    if nn:
+        _ccf_peaks(np.ascontiguousarray(p), np.ascontiguousarray(g), int(j_lo),
+                   np.ascontiguousarray(grid, dtype=np.int64), coef, dcoef, int(tap0), int(max_iter), x, edge)
+    return x, edge

@@ -52,8 +52,8 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 from engine.constants import C_M_S
-from engine.sim._kernels import depth_bins, gauss_newton_pieces, optical_depth, residuals, shift_gradient, shifted_blocks
-from engine.sim.orders import BandedLSF, OrderGeometry, shift_taps, shift_weights
+from engine.sim._kernels import ccf_peaks, depth_bins, gauss_newton_pieces, optical_depth, residuals, shift_gradient, shifted_blocks
+from engine.sim.orders import BandedLSF, OrderGeometry, _weight_polynomials, shift_taps, shift_weights
 
 __all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
 
@@ -262,24 +262,11 @@ def ccf_shift(p: FloatArray, g: FloatArray, j_lo: int, center: FloatArray, windo
         4-sample bracket around it by the Illinois method (to ~1e-13 samples).
     edge : ndarray of bool
         True where the maximum lies on the window's edge (unreliable).
+
+    The search runs compiled (:func:`engine.sim._kernels.ccf_peaks`; the plain numpy
+    version is ``bench/_reference_core.py``'s, equal to ~1e-13 samples, tested).
     """
     taps = shift_taps(order)
-    nn = p.shape[0]
-    rows = np.arange(nn)
-
-    def value_and_slope(delta: FloatArray) -> tuple[FloatArray, FloatArray]:
-        j = np.floor(delta).astype(np.int64)
-        w, dw = shift_weights(delta - j, order)
-        cols = j[:, None] + taps[None, :] - j_lo
-        pc = p[rows[:, None], cols]
-        gc = g[cols[:, :, None], cols[:, None, :]]
-        gw = np.einsum("nmk,nk->nm", gc, w)
-        num = np.einsum("nm,nm->n", w, pc)
-        den2 = np.einsum("nm,nm->n", w, gw)
-        dnum = np.einsum("nm,nm->n", dw, pc)
-        dden2 = 2.0 * np.einsum("nm,nm->n", dw, gw)
-        return num / np.sqrt(den2), dnum * den2 - 0.5 * num * dden2
-
     # coarse search on every other integer shift (the CCF peak is >= 10 samples wide), each
     # night's points clipped to its own window: nights share one point count, and a night
     # whose window holds one integer fewer would otherwise put its last point one sample
@@ -293,36 +280,8 @@ def ccf_shift(p: FloatArray, g: FloatArray, j_lo: int, center: FloatArray, windo
     if need_lo < 0 or need_hi >= p.shape[1] or g.shape != (p.shape[1], p.shape[1]):
         raise ValueError(f"ccf_shift: the search windows need shifts {need_lo + j_lo}..{need_hi + j_lo}, "
                          f"p and g hold {j_lo}..{j_lo + p.shape[1] - 1}; precompute a wider range")
-    vals = np.empty((nn, nk))
-    for i in range(nk):
-        vals[:, i], _ = value_and_slope(grid[:, i].astype(np.float64))
-    best = np.argmax(vals, axis=1)  # first of equal values: a clipped repeat never wins over its original
-    last = np.argmax(grid == grid[:, -1:], axis=1)  # each night's last distinct point
-    edge = (best == 0) | (best == last)
-    k = grid[rows, best].astype(np.float64)
-    # root of dC/ddelta in the bracket (k-2, k+2): Illinois (modified regula falsi)
-    a, b = k - 2.0, k + 2.0
-    _, fa = value_and_slope(a)
-    _, fb = value_and_slope(b)
-    ok = (fa > 0.0) & (fb < 0.0)
-    edge |= ~ok
-    side = np.zeros(nn)
-    x = 0.5 * (a + b)
-    for _ in range(_ROOT_ITER):
-        x = np.where(ok & (fa != fb), (a * fb - b * fa) / np.where(fa != fb, fb - fa, 1.0), 0.5 * (a + b))
-        x = np.clip(x, a, b)
-        _, fx = value_and_slope(x)
-        left = fx > 0.0  # root lies right of x: x becomes the new a
-        fb = np.where(left & (side == 1.0), 0.5 * fb, fb)
-        fa = np.where(~left & (side == -1.0), 0.5 * fa, fa)
-        a = np.where(left, x, a)
-        fa = np.where(left, fx, fa)
-        b = np.where(left, b, x)
-        fb = np.where(left, fb, fx)
-        side = np.where(left, 1.0, -1.0)
-        if np.all((b - a) < 1e-13 * np.maximum(1.0, np.abs(x)) + 1e-13) or np.all(fx == 0.0):
-            break
-    return x, edge
+    coef, dcoef = _weight_polynomials(order)
+    return ccf_peaks(p, g, j_lo, grid, coef, dcoef, int(taps[0]), _ROOT_ITER)
 
 
 def _ccf_groups(center: FloatArray, window: float, chunk: int) -> list[NDArray[np.intp]]:
