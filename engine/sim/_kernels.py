@@ -328,18 +328,63 @@ def gather_matvec(a: NDArray[np.float64], rows: NDArray[np.int64],
 def _gauss_newton_pieces(kx, obs, rows, with_jac, jac, normal, resid, cost, grad):  # type: ignore[no-untyped-def]  # pragma: no cover
     n = obs.shape[1]
     nc = jac.shape[1]
+    zero = np.zeros(n)
+    junk = np.empty(n)
     for k in range(rows.size):
         g = rows[k]
         o = obs[g]
         m = kx[k, 0]
         r = resid[g]
+        jg = jac[g]
+        if with_jac and nc <= 4:  # up to three fitted species: one pass, every sum in a register
+            d = kx[k, 1]
+            s1 = kx[k, 2] if nc > 1 else zero  # absent columns read zeros and write to junk
+            s2 = kx[k, 3] if nc > 2 else zero
+            s3 = kx[k, 4] if nc > 3 else zero
+            w0 = jg[0]
+            w1 = jg[1] if nc > 1 else junk
+            w2 = jg[2] if nc > 2 else junk
+            w3 = jg[3] if nc > 3 else junk
+            c = 0.0
+            n00 = n10 = n11 = n20 = n21 = n22 = n30 = n31 = n32 = n33 = 0.0
+            g0 = g1 = g2 = g3 = 0.0
+            for i in range(n):
+                x = o[i] - m[i]
+                r[i] = x
+                c += x * x
+                j0, j1, j2, j3 = d[i], -s1[i], -s2[i], -s3[i]
+                w0[i] = j0
+                w1[i] = j1
+                w2[i] = j2
+                w3[i] = j3
+                n00 += j0 * j0
+                n10 += j1 * j0
+                n11 += j1 * j1
+                n20 += j2 * j0
+                n21 += j2 * j1
+                n22 += j2 * j2
+                n30 += j3 * j0
+                n31 += j3 * j1
+                n32 += j3 * j2
+                n33 += j3 * j3
+                g0 += j0 * x
+                g1 += j1 * x
+                g2 += j2 * x
+                g3 += j3 * x
+            cost[g] = c
+            nm = ((n00, n10, n20, n30), (n10, n11, n21, n31), (n20, n21, n22, n32), (n30, n31, n32, n33))
+            gv = (g0, g1, g2, g3)
+            for a in range(nc):
+                grad[g, a] = gv[a]
+                for b in range(nc):
+                    normal[g, a, b] = nm[a][b]
+            continue
         acc = 0.0
         for i in range(n):
             x = o[i] - m[i]
             r[i] = x
             acc += x * x
         cost[g] = acc
-        jg = jac[g]
         if with_jac:
             for i in range(n):
                 jg[0, i] = kx[k, 1, i]

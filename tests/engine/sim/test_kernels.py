@@ -134,3 +134,28 @@ def test_blocked_matmul_equals_matmul_per_block() -> None:
         np.testing.assert_array_equal(out[:, 10:12], -7.0)  # columns no block writes are left alone
     with pytest.raises(ValueError, match="C-contiguous"):
         blocked_matmul(rng.random((2, 40)), np.zeros((14, 2)).T, mats, meta)
+
+
+@pytest.mark.parametrize("nc", [1, 2, 3, 4, 5])
+@pytest.mark.parametrize("with_jac", [True, False])
+def test_gauss_newton_pieces_equal_their_expression(nc: int, with_jac: bool) -> None:
+    """Residuals, costs, Jacobian, normal matrix and gradient: the one-pass path (<= 4 columns) and the general one."""
+    from engine.sim._kernels import gauss_newton_pieces
+
+    rng = np.random.default_rng(nc)
+    nn, n_pix = 6, 301
+    kx = rng.normal(size=(3, 1 + nc if with_jac else 1, n_pix))
+    obs, rows = rng.normal(size=(nn, n_pix)), np.array([4, 1, 2])
+    jac = rng.normal(size=(nn, nc, n_pix))  # without with_jac: the frozen Jacobian of each night
+    frozen = jac.copy()
+    normal, resid, cost, grad = np.zeros((nn, nc, nc)), np.zeros((nn, n_pix)), np.zeros(nn), np.zeros((nn, nc))
+    gauss_newton_pieces(kx, obs, rows, with_jac, jac, normal, resid, cost, grad)
+    r = obs[rows] - kx[:, 0]
+    j = np.concatenate([kx[:, 1:2], -kx[:, 2:]], axis=1) if with_jac else frozen[rows]
+    np.testing.assert_array_equal(resid[rows], r)
+    np.testing.assert_allclose(cost[rows], np.sum(r * r, axis=1), rtol=1e-13)
+    np.testing.assert_array_equal(jac[rows], j)
+    np.testing.assert_allclose(grad[rows], np.einsum("kai,ki->ka", j, r), rtol=1e-12, atol=1e-12)
+    if with_jac:
+        np.testing.assert_allclose(normal[rows], np.einsum("kai,kbi->kab", j, j), rtol=1e-13)
+    assert not normal[[0, 3, 5]].any() and not cost[[0, 3, 5]].any()
