@@ -71,6 +71,7 @@ _CHORD_DELTA = 0.3  # samples: after a full step smaller than this, chord or qua
 _CHORD_RATE = 0.1  # a chord step not 10x shorter than the last: the chord stops, quasi-Newton goes on
 _FULL, _CHORD, _QUASI = 0, 1, 2  # forward-model step kinds (see _forward_model)
 _MAX_STEP = 2.0  # samples: largest velocity step of one Gauss-Newton iteration (0.6 km/s)
+_MODEL_BATCH = 32  # nights per batch of model-only and gradient evaluations (Jacobians: ``batch``)
 _MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
 OD_MAX = -math.log(np.finfo(np.float64).tiny)
 
@@ -398,7 +399,7 @@ class _Evaluator:
         if nights.size == 0:
             return
         lsf, n_nat = self.lsf, self.tau.shape[2]
-        for sel, _, blocks, _ in self._batches(nights, self.batch if with_jac else 4 * self.batch, with_jac):
+        for sel, _, blocks, _ in self._batches(nights, self.batch if with_jac else _MODEL_BATCH, with_jac):
             self.clock(self.stage + ":K")  # the model and the Jacobian columns through K in one call
             kx = lsf(blocks.reshape(-1, n_nat) if with_jac else blocks[:, 0])
             self.clock(self.stage)
@@ -414,7 +415,7 @@ class _Evaluator:
         if nights.size == 0:
             return
         lsf = self.lsf
-        for sel, t, blocks, taps in self._batches(nights, 4 * self.batch, False):
+        for sel, t, blocks, taps in self._batches(nights, _MODEL_BATCH, False):
             self.clock(self.stage + ":K")
             r = residuals(lsf(blocks[:, 0]), self.obs, sel, self.resid, self.cost)
             q = lsf.adjoint(r)
