@@ -27,7 +27,7 @@ from numba import njit
 from numba.extending import get_cython_function_address
 from numpy.typing import NDArray
 
-__all__ = ["blocked_matmul", "ccf_peaks", "depth_bins", "gather_matvec", "pack_blocks", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
+__all__ = ["binned_sumsq", "blocked_matmul", "ccf_peaks", "depth_bins", "gather_matvec", "pack_blocks", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
            "shifted_blocks"]
 
 
@@ -267,6 +267,30 @@ def depth_bins(tconv: NDArray[np.float64], edges: NDArray[np.float64], bins: NDA
     adds each pixel to ``counts`` and returns the largest depth.
     """
     return float(_depth_bins(np.ascontiguousarray(tconv), edges, bins, counts))
+
+
+@njit(cache=True, nogil=True)
+def _binned_sumsq(resid, bins, chunk, out):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    nb = out.size
+    part = np.zeros(nb)
+    for c0 in range(0, resid.shape[0], chunk):
+        part[:] = 0.0
+        for k in range(c0, min(c0 + chunk, resid.shape[0])):
+            for i in range(resid.shape[1]):
+                x = resid[k, i]
+                part[bins[k, i]] += x * x
+        for b in range(nb):
+            out[b] += part[b]
+
+
+def binned_sumsq(resid: NDArray[np.float64], bins: NDArray[np.intp], chunk: int,
+                 out: NDArray[np.float64]) -> None:
+    """``out[b] += sum of resid^2 over the pixels in bin b``, a partial sum per ``chunk`` of nights.
+
+    The same sums, in the same order, as ``np.bincount(bins[c], weights=resid[c]**2)``
+    added chunk by chunk (tested).
+    """
+    _binned_sumsq(np.ascontiguousarray(resid), np.ascontiguousarray(bins), int(chunk), out)
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # a sum of squares: vectorised

@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 from engine.constants import C_M_S
-from engine.sim._kernels import ccf_peaks, depth_bins, gauss_newton_pieces, optical_depth, residuals, shift_gradient, shifted_blocks
+from engine.sim._kernels import binned_sumsq, ccf_peaks, depth_bins, gauss_newton_pieces, optical_depth, residuals, shift_gradient, shifted_blocks
 from engine.sim.orders import BandedLSF, OrderGeometry, _weight_polynomials, shift_taps, shift_weights
 
 __all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
@@ -283,6 +283,22 @@ def ccf_shift(p: FloatArray, g: FloatArray, j_lo: int, center: FloatArray, windo
                          f"p and g hold {j_lo}..{j_lo + p.shape[1] - 1}; precompute a wider range")
     coef, dcoef = _weight_polynomials(order)
     return ccf_peaks(p, g, j_lo, grid, coef, dcoef, int(taps[0]), _ROOT_ITER)
+
+
+def _gram_band(up: FloatArray, n_taps: int) -> FloatArray:
+    """The Gram matrix ``<U'_j, U'_k>`` within ``n_taps - 1`` of its diagonal, NaN beyond.
+
+    The CCF reads ``G`` only between the taps of one shift (:func:`ccf_shift`): the band
+    costs ``n_taps`` row-wise dot products instead of the whole product ``U' U'^T``.
+    """
+    n = up.shape[0]
+    g = np.full((n, n), np.nan)
+    idx = np.arange(n)
+    for d in range(min(n_taps, n)):
+        v = np.einsum("ij,ij->i", up[: n - d], up[d:])
+        g[idx[: n - d], idx[d:]] = v
+        g[idx[d:], idx[: n - d]] = v
+    return g
 
 
 def _ccf_groups(center: FloatArray, window: float, chunk: int) -> list[NDArray[np.intp]]:
@@ -668,7 +684,7 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
     shifter = _Shifter(task, j_lo, j_hi)
     u = lsf(shifter.v)  # templates of integer shifts
     up = u - u.mean(axis=1, keepdims=True)
-    gram = up @ up.T
+    gram = _gram_band(up, taps.size)
 
     # photon limit: the star at the injected velocity, no BC
     s0, ds0 = shifter(np.array([d_rest]), derivative=True)
@@ -762,10 +778,7 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
             stats[name], chord_first=not mism, alpha0=alpha0, clock=clock, stage=f"fm:{name}",
             exact_start=not mism and fm_start == "truth" and task.noise_snr == 0.0)
         deltas[name][:] = d_fm
-        for c0 in range(0, nn, chunk):
-            sl = slice(c0, min(c0 + chunk, nn))
-            resid_sumsq[name] += np.bincount(bins_all[sl].ravel(), weights=(resid[sl] * resid[sl]).ravel(),
-                                             minlength=N_DEPTH_BINS)
+        binned_sumsq(resid, bins_all, chunk, resid_sumsq[name])
 
     clock(None)
     issues: list[tuple[str, str, int]] = []

@@ -159,3 +159,17 @@ def test_gauss_newton_pieces_equal_their_expression(nc: int, with_jac: bool) -> 
     if with_jac:
         np.testing.assert_allclose(normal[rows], np.einsum("kai,kbi->kab", j, j), rtol=1e-13)
     assert not normal[[0, 3, 5]].any() and not cost[[0, 3, 5]].any()
+
+
+def test_binned_sumsq_equals_bincount_per_chunk() -> None:
+    from engine.sim._kernels import binned_sumsq
+
+    rng = np.random.default_rng(4)
+    resid, bins = rng.normal(size=(70, 40)), rng.integers(0, 50, (70, 40)).astype(np.intp)
+    want = np.zeros(50)
+    for c0 in range(0, 70, 32):
+        sl = slice(c0, c0 + 32)
+        want += np.bincount(bins[sl].ravel(), weights=(resid[sl] * resid[sl]).ravel(), minlength=50)
+    got = np.zeros(50)
+    binned_sumsq(resid, bins, 32, got)
+    np.testing.assert_allclose(got, want, rtol=1e-14)
