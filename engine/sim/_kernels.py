@@ -32,7 +32,7 @@ __all__ = ["binned_sumsq", "blocked_matmul", "ccf_peaks", "depth_bins", "gather_
 
 
 @njit(cache=True, nogil=True)
-def _optical_depth(tau, state, coeff, out):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+def _optical_depth(tau, state, coeff, lo, out):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     nn, ns = coeff.shape
     n = tau.shape[2]
     for k in range(nn):
@@ -43,7 +43,7 @@ def _optical_depth(tau, state, coeff, out):  # type: ignore[no-untyped-def]  # p
             c0, c1, c2 = coeff[k, 0], coeff[k, 1], coeff[k, 2]
             c3, c4, c5 = coeff[k, 3], coeff[k, 4], coeff[k, 5]
             for i in range(n):
-                o[i] = c0 * t0[i] + c1 * t1[i] + c2 * t2[i] + c3 * t3[i] + c4 * t4[i] + c5 * t5[i]
+                o[i] = max(c0 * t0[i] + c1 * t1[i] + c2 * t2[i] + c3 * t3[i] + c4 * t4[i] + c5 * t5[i], lo)
             continue
         for i in range(n):
             o[i] = 0.0
@@ -53,11 +53,13 @@ def _optical_depth(tau, state, coeff, out):  # type: ignore[no-untyped-def]  # p
                 row = tau[st, s]
                 for i in range(n):
                     o[i] += c * row[i]
+        for i in range(n):
+            o[i] = max(o[i], lo)
 
 
 def optical_depth(tau: NDArray[np.floating], state: NDArray[np.int64], coeff: NDArray[np.float64],
-                  out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-    """``od[n, i] = sum_s coeff[n, s] tau[state[n], s, i]`` (float64), one pass per night.
+                  out: NDArray[np.float64] | None = None, lo: float = -np.inf) -> NDArray[np.float64]:
+    """``od[n, i] = max(sum_s coeff[n, s] tau[state[n], s, i], lo)`` (float64), one pass per night.
 
     Parameters
     ----------
@@ -66,11 +68,14 @@ def optical_depth(tau: NDArray[np.floating], state: NDArray[np.int64], coeff: ND
     state : ndarray of int, shape (nights,)
         0-based state of each night.
     coeff : ndarray, shape (nights, n_species)
-        ``a_ns`` (times the fitted strengths); zero coefficients are skipped.
+        ``a_ns`` (times the fitted strengths); zero coefficients are skipped.  Negated
+        coefficients give ``-od``, the exponent of the transmission, in the same pass.
+    lo : float
+        Lower bound of the result (default none).
     """
     if out is None:
         out = np.empty((coeff.shape[0], tau.shape[2]))
-    _optical_depth(tau, np.ascontiguousarray(state, dtype=np.int64), np.ascontiguousarray(coeff), out)
+    _optical_depth(tau, np.ascontiguousarray(state, dtype=np.int64), np.ascontiguousarray(coeff), float(lo), out)
     return out
 
 

@@ -73,6 +73,11 @@ _FULL, _CHORD, _QUASI = 0, 1, 2  # forward-model step kinds (see _forward_model)
 _MAX_STEP = 2.0  # samples: largest velocity step of one Gauss-Newton iteration (0.6 km/s)
 _MODEL_BATCH = 32  # nights per batch of model-only and gradient evaluations (Jacobians: ``batch``)
 _MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
+#: The forward model's transmission stops at the smallest normal double, ``exp(-OD_MAX)``
+#: = 2.2e-308: deeper samples carry no light against fluxes of 1e-3 to 1 (the fits move
+#: by < 1e-10 m/s), and numpy's SIMD ``exp`` takes a ~100x slower path for results below
+#: the normal range (up to 3 % of a saturated order's samples).  The observation keeps
+#: the exact transmission: its divided spectra feel 1e-300 fluxes at 1e-6 m/s.
 OD_MAX = -math.log(np.finfo(np.float64).tiny)
 
 
@@ -231,12 +236,16 @@ class _Shifter:
         return (out[:n], out[n:]) if derivative else (out, None)
 
 
-def _optical_depth(tau: TauArray, coeff: FloatArray, month: NDArray[np.int64]) -> FloatArray:
-    """``sum_s coeff_ns tau_(state_n, s)``, shape (nights, seg_n); ``month`` holds 1-based states.
+def _transmission(tau: TauArray, coeff: FloatArray, state: NDArray[np.int64],
+                  od_max: float = math.inf) -> FloatArray:
+    """``T = exp(-min(sum_s coeff_ns tau_(state_n, s), od_max))``, shape (nights, seg_n).
 
-    One fused pass per night (:func:`engine.sim._kernels.optical_depth`).
+    ``state`` holds 0-based states.  The exponent in one fused pass
+    (:func:`engine.sim._kernels.optical_depth` with the coefficients negated), then
+    numpy's SIMD ``exp`` in place.
     """
-    return optical_depth(tau, np.asarray(month, dtype=np.int64) - 1, coeff)
+    x = optical_depth(tau, state, np.negative(coeff), lo=-od_max)
+    return np.exp(x, out=x)
 
 
 def ccf_shift(p: FloatArray, g: FloatArray, j_lo: int, center: FloatArray, window: float,
@@ -390,7 +399,7 @@ class _Evaluator:
                                      tuple[NDArray[np.int64], FloatArray, FloatArray]]]:
         """Per batch of ``size`` nights: the nights, ``T``, the shifted blocks and the tap weights.
 
-        ``T = exp(-sum_s f_s a_ns tau_s)`` (fitted species scaled by alpha, frozen ones at 1)
+        ``T = exp(-min(sum_s f_s a_ns tau_s, OD_MAX))`` (fitted species scaled by alpha, frozen ones at 1)
         and ``[S T, S' T, S T a_s tau_s ...]`` (only ``S T`` without ``with_jac``) in one
         fused pass; ``(q0, w, dw)`` of the batch for :func:`shift_gradient`.
         """
@@ -402,9 +411,7 @@ class _Evaluator:
             sel = nights[part]
             st = self.state[sel]
             self.clock(self.stage + ":native")
-            od = optical_depth(self.tau, st, strength_all[part])
-            np.minimum(od, OD_MAX, out=od)
-            t: FloatArray = np.exp(np.negative(od, out=od), out=od)
+            t = _transmission(self.tau, strength_all[part], st, OD_MAX)
             taps = (q0_all[part], w_all[part], dw_all[part])
             blocks = shifted_blocks(self.shifter.v, *taps, t, self.tau, st, self.cfit[sel], self.fit_idx,
                                     with_jac)
@@ -728,16 +735,14 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
     clock("observation")
     for c0 in range(0, nn, chunk):
         sl = slice(c0, min(c0 + chunk, nn))
-        t_true = _optical_depth(task.tau_true, task.scale_true[sl], task.state_true[sl])
-        np.exp(np.negative(t_true, out=t_true), out=t_true)
+        t_true = _transmission(task.tau_true, task.scale_true[sl], task.state_true[sl] - 1)
         t_nat_mean += t_true.sum(axis=0)
         q0, w, dw = shifter.taps_of(task.delta_obs[sl])
         st = shifted_blocks(shifter.v, q0, w, dw, t_true, task.tau_true, no_fit, no_coeff[sl], no_fit,
                             False)[:, 0]  # S(x - delta_obs) T_true in one pass
         rows = [st, t_true]
         if need_mism:
-            t_m = _optical_depth(task.tau_mismatch, task.scale_mismatch[sl], task.state_mismatch[sl])
-            rows.append(np.exp(np.negative(t_m, out=t_m), out=t_m))
+            rows.append(_transmission(task.tau_mismatch, task.scale_mismatch[sl], task.state_mismatch[sl] - 1))
         del st, t_true
         conv = [lsf(x) for x in rows]
         del rows

@@ -173,3 +173,14 @@ def test_binned_sumsq_equals_bincount_per_chunk() -> None:
     got = np.zeros(50)
     binned_sumsq(resid, bins, 32, got)
     np.testing.assert_allclose(got, want, rtol=1e-14)
+
+
+def test_optical_depth_lower_bound_and_negated_coefficients() -> None:
+    a = _arrays(5, 0)
+    coeff = np.random.default_rng(2).uniform(0.0, 2.0, (a["state"].size, a["tau"].shape[1]))
+    od = optical_depth(a["tau"], a["state"], coeff)
+    np.testing.assert_array_equal(optical_depth(a["tau"], a["state"], -coeff), -od)  # exact: negation commutes
+    cap = float(np.median(od))
+    np.testing.assert_array_equal(optical_depth(a["tau"], a["state"], -coeff, lo=-cap), np.maximum(-od, -cap))
+    np.testing.assert_array_equal(optical_depth(a["tau"][:, :3], a["state"], -coeff[:, :3], lo=-cap),
+                                  np.maximum(optical_depth(a["tau"][:, :3], a["state"], -coeff[:, :3]), -cap))
