@@ -4,8 +4,10 @@ A frozen copy of ``engine/sim/core.py`` (``run_order`` and its stages, plain num
 the commit before the compiled kernels.  ``bench/bench_simulation.py --compare N`` and
 ``tests/engine/sim/test_core_speed.py`` recompute it next to the current
 ``engine.sim.core.run_order`` on the same tasks and compare every RV (to 1e-6 m/s).
-It shares only ``BandedLSF``, ``shift_taps`` and ``shift_weights`` with the engine
-(``engine.sim.orders``, unchanged by that work).  Do not optimise this file.
+It shares only ``shift_taps``, ``shift_weights`` and the LSF blocks of ``BandedLSF``
+with the engine (``engine.sim.orders``); K is applied as it was then, a Python loop of
+``np.matmul`` over the blocks (the engine now makes the same GEMMs from compiled code).
+Do not optimise this file.
 
 The original module notes follow.
 
@@ -59,7 +61,19 @@ from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 
 from engine.constants import C_M_S
-from engine.sim.orders import BandedLSF, OrderGeometry, shift_taps, shift_weights
+from engine.sim.orders import BandedLSF as _BandedLSF
+from engine.sim.orders import OrderGeometry, shift_taps, shift_weights
+
+
+class BandedLSF(_BandedLSF):
+    """K as before the speed work: one ``np.matmul`` per block from Python."""
+
+    def __call__(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        x2 = np.atleast_2d(x)
+        out = np.empty((x2.shape[0], self.n_pix))
+        for b0, b1, c0, c1, m in self.blocks:
+            np.matmul(x2[:, c0:c1], m, out=out[:, b0:b1])
+        return out if np.ndim(x) == 2 else out[0]
 
 __all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
 
