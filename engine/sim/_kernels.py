@@ -243,6 +243,7 @@ def shift_gradient(v: NDArray[np.float64], q0: NDArray[np.int64], w: NDArray[np.
 def _depth_bins(tconv, edges, bins, counts):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     n = edges.size - 1
     worst = -np.inf
+    part = np.zeros((4, n))
     for k in range(tconv.shape[0]):
         for i in range(tconv.shape[1]):
             d = 1.0 - tconv[k, i]
@@ -259,7 +260,9 @@ def _depth_bins(tconv, edges, bins, counts):  # type: ignore[no-untyped-def]  # 
                     b += 1
                 b = min(max(b, 0), n - 1)
             bins[k, i] = b
-            counts[b] += 1.0
+            part[i & 3, b] += 1.0  # four interleaved counts: neighbouring pixels share bins
+    for b in range(n):
+        counts[b] += (part[0, b] + part[1, b]) + (part[2, b] + part[3, b])
     return worst
 
 
@@ -277,23 +280,32 @@ def depth_bins(tconv: NDArray[np.float64], edges: NDArray[np.float64], bins: NDA
 @njit(cache=True, nogil=True)
 def _binned_sumsq(resid, bins, chunk, out):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     nb = out.size
-    part = np.zeros(nb)
+    part = np.zeros((4, nb))  # four interleaved partial sums: neighbouring pixels share bins
     for c0 in range(0, resid.shape[0], chunk):
         part[:] = 0.0
         for k in range(c0, min(c0 + chunk, resid.shape[0])):
-            for i in range(resid.shape[1]):
+            n = resid.shape[1]
+            n4 = n - n % 4
+            for i in range(0, n4, 4):
+                x0, x1, x2, x3 = resid[k, i], resid[k, i + 1], resid[k, i + 2], resid[k, i + 3]
+                part[0, bins[k, i]] += x0 * x0
+                part[1, bins[k, i + 1]] += x1 * x1
+                part[2, bins[k, i + 2]] += x2 * x2
+                part[3, bins[k, i + 3]] += x3 * x3
+            for i in range(n4, n):
                 x = resid[k, i]
-                part[bins[k, i]] += x * x
+                part[0, bins[k, i]] += x * x
         for b in range(nb):
-            out[b] += part[b]
+            out[b] += (part[0, b] + part[1, b]) + (part[2, b] + part[3, b])
 
 
 def binned_sumsq(resid: NDArray[np.float64], bins: NDArray[np.intp], chunk: int,
                  out: NDArray[np.float64]) -> None:
     """``out[b] += sum of resid^2 over the pixels in bin b``, a partial sum per ``chunk`` of nights.
 
-    The same sums, in the same order, as ``np.bincount(bins[c], weights=resid[c]**2)``
-    added chunk by chunk (tested).
+    The sums of ``np.bincount(bins[c], weights=resid[c]**2)`` added chunk by chunk, to
+    rounding: four interleaved partial sums per bin, since neighbouring pixels mostly
+    fall in one bin and a single running sum would wait on itself (tested).
     """
     _binned_sumsq(np.ascontiguousarray(resid), np.ascontiguousarray(bins), int(chunk), out)
 
