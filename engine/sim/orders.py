@@ -266,14 +266,19 @@ class BandedLSF:
         self.n_native = geom.seg_n
         self._lo, self._w = lo, w
         self._adjoint_blocks: list[tuple[int, int, int, int, FloatArray]] | None = None
-        self.blocks: list[tuple[int, int, int, int, FloatArray]] = []
-        for b0 in range(0, geom.n_pix, block):
-            b1 = min(b0 + block, geom.n_pix)
-            c0, c1 = int(lo[b0]), int(lo[b1 - 1]) + width
-            m = np.zeros((c1 - c0, b1 - b0))
-            for j in range(b0, b1):
-                m[lo[j] - c0: lo[j] - c0 + width, j - b0] = w[j]
-            self.blocks.append((b0, b1, c0, c1, m))
+        # block b: pixels b0:b1 and the native columns c0:c1 they reach; weight w[j, k] at
+        # row lo[j] + k - c0 and column j - b0 of its dense matrix, all in one assignment
+        b0 = np.arange(0, geom.n_pix, block)
+        b1 = np.minimum(b0 + block, geom.n_pix)
+        c0, c1 = lo[b0], lo[b1 - 1] + width
+        pix = np.arange(geom.n_pix)
+        blk = pix // block
+        dense = np.zeros((b0.size, int(np.max(c1 - c0)), block))
+        dense[blk[:, None], lo[:, None] - c0[blk][:, None] + np.arange(width)[None, :],
+              (pix - b0[blk])[:, None]] = w
+        self.blocks: list[tuple[int, int, int, int, FloatArray]] = [
+            (int(b0[b]), int(b1[b]), int(c0[b]), int(c1[b]),
+             np.ascontiguousarray(dense[b, : c1[b] - c0[b], : b1[b] - b0[b]])) for b in range(b0.size)]
         self._packed = pack_blocks(self.blocks)
         self._adjoint_packed: tuple[FloatArray, NDArray[np.int64]] | None = None
 
