@@ -79,7 +79,7 @@ def optical_depth(tau: NDArray[np.floating], state: NDArray[np.int64], coeff: ND
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"contract"})  # fused multiply-adds (no reassociation)
 def _shifted_blocks(v, q0, w, dw, t, tau, state, cfit, fit_idx, out, with_jac):  # type: ignore[no-untyped-def]  # pragma: no cover
     nn, nt = w.shape
     n = v.shape[1]
