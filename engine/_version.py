@@ -5,4 +5,7 @@
 #: clips its coarse grid to each night's window (the BC 30 km/s crash).
 #: 0.2.2: a step whose residual is not finite (exp overflow in a saturated band) is
 #: rejected like one that raised it (0.2.0 accepted NaN costs).
-__version__ = "0.2.2"
+#: 0.2.3: the LSF operator's GEMMs from compiled code, the CCF peak search compiled, the
+#: perfect model's noiseless start certified by one model evaluation: the same results
+#: to rounding (<= 1e-9 m/s against 0.2.2; each fit within 1.4e-7 m/s of the optimum).
+__version__ = "0.2.3"
