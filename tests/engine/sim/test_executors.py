@@ -136,6 +136,15 @@ def test_pool_executor_cancels_the_tasks_not_started_when_the_run_stops() -> Non
 
 
 def test_warm_up_loads_the_kernels() -> None:
+    """Every kernel is loaded, with the float32 optical depths of the products as well as float64."""
+    from engine.sim import _kernels
     from engine.sim.executors import warm_up
 
     assert warm_up() > 0.0
+    for kernel, tau_arg in ((_kernels._optical_depth, 0), (_kernels._shifted_blocks, 5),
+                            (_kernels._shift_gradient, 5)):
+        dtypes = {str(sig[tau_arg].dtype) for sig in kernel.signatures}
+        assert {"float32", "float64"} <= dtypes, (kernel, dtypes)
+    for kernel in (_kernels._blocked_matmul, _kernels._ccf_peaks, _kernels._depth_bins, _kernels._residuals,
+                   _kernels._binned_sumsq, _kernels._gauss_newton_pieces):
+        assert kernel.signatures, kernel
