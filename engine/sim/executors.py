@@ -188,9 +188,8 @@ def warm_up() -> float:
     process that calls this first (a pool initializer) answers its first real order
     without the ~1-3 s a fresh interpreter pays.  The result is discarded.
     """
-    import time
-
     import dataclasses
+    import time
 
     from engine.sim.config import SimulationConfig
     from engine.sim.core import run_order
