@@ -27,8 +27,19 @@ from numba import njit
 from numba.extending import get_cython_function_address
 from numpy.typing import NDArray
 
-__all__ = ["binned_sumsq", "blocked_matmul", "ccf_peaks", "depth_bins", "gather_matvec", "pack_blocks", "gauss_newton_pieces", "optical_depth", "residuals", "shift_gradient",
-           "shifted_blocks"]
+__all__ = [
+    "binned_sumsq",
+    "blocked_matmul",
+    "ccf_peaks",
+    "depth_bins",
+    "gather_matvec",
+    "gauss_newton_pieces",
+    "optical_depth",
+    "pack_blocks",
+    "residuals",
+    "shift_gradient",
+    "shifted_blocks",
+]
 
 
 @njit(cache=True, nogil=True)
@@ -75,7 +86,8 @@ def optical_depth(tau: NDArray[np.floating], state: NDArray[np.int64], coeff: ND
     """
     if out is None:
         out = np.empty((coeff.shape[0], tau.shape[2]))
-    _optical_depth(tau, np.ascontiguousarray(state, dtype=np.int64), np.ascontiguousarray(coeff), float(lo), out)
+    _optical_depth(tau, np.ascontiguousarray(state, dtype=np.int64), np.ascontiguousarray(coeff), float(lo),
+                   out)
     return out
 
 

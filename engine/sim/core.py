@@ -52,7 +52,16 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 from engine.constants import C_M_S
-from engine.sim._kernels import binned_sumsq, ccf_peaks, depth_bins, gauss_newton_pieces, optical_depth, residuals, shift_gradient, shifted_blocks
+from engine.sim._kernels import (
+    binned_sumsq,
+    ccf_peaks,
+    depth_bins,
+    gauss_newton_pieces,
+    optical_depth,
+    residuals,
+    shift_gradient,
+    shifted_blocks,
+)
 from engine.sim.orders import BandedLSF, OrderGeometry, _weight_polynomials, shift_taps, shift_weights
 
 __all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
@@ -742,7 +751,8 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
                             False)[:, 0]  # S(x - delta_obs) T_true in one pass
         rows = [st, t_true]
         if need_mism:
-            rows.append(_transmission(task.tau_mismatch, task.scale_mismatch[sl], task.state_mismatch[sl] - 1))
+            rows.append(_transmission(task.tau_mismatch, task.scale_mismatch[sl],
+                                      task.state_mismatch[sl] - 1))
         del st, t_true
         conv = [lsf(x) for x in rows]
         del rows

@@ -129,13 +129,14 @@ def test_unknown_fm_start_is_refused() -> None:
 
 
 def test_depth_bins_equal_digitize() -> None:
-    """The residual-statistics bins without a search are numpy.digitize's, edges and their neighbours included."""
+    """The residual-statistics bins without a search are numpy.digitize's, edges and neighbours included."""
     from engine.sim._kernels import depth_bins
     from engine.sim.core import N_DEPTH_BINS
 
     edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
     rng = np.random.default_rng(5)
-    depth = np.concatenate([edges, np.nextafter(edges, 2.0), np.nextafter(edges, -1.0), rng.random(20_003) ** 4,
+    depth = np.concatenate([edges, np.nextafter(edges, 2.0), np.nextafter(edges, -1.0),
+                            rng.random(20_003) ** 4,
                             [-1e-3, -0.0, 1.0, 1.5]]).reshape(4, -1)
     tconv = 1.0 - depth
     want = np.clip(np.digitize(1.0 - tconv, edges) - 1, 0, N_DEPTH_BINS - 1)

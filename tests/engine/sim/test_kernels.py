@@ -39,8 +39,8 @@ def _plain(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """``S T``, ``S' T`` and ``S T cfit tau`` per night by plain numpy."""
     nt = a["w"].shape[1]
     rows = [a["v"][q: q + nt] for q in a["q0"]]
-    s = np.stack([w @ r for w, r in zip(a["w"], rows)])
-    d = np.stack([dw @ r for dw, r in zip(a["dw"], rows)])
+    s = np.stack([w @ r for w, r in zip(a["w"], rows, strict=True)])
+    d = np.stack([dw @ r for dw, r in zip(a["dw"], rows, strict=True)])
     tau_fit = a["tau"][a["state"]][:, a["fit_idx"]].astype(np.float64)  # (nights, nf, n)
     cols = (s * a["t"])[:, None, :] * a["cfit"][:, :, None] * tau_fit
     return s * a["t"], d * a["t"], cols
@@ -50,7 +50,7 @@ def _plain(a: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray
 @pytest.mark.parametrize("nf", [0, 1, 2, 3, 4])
 def test_shift_gradient_equals_its_expression(order: int, nf: int) -> None:
     a = _arrays(order, nf)
-    st, sdt, cols = _plain(a)
+    _, sdt, cols = _plain(a)
     got = shift_gradient(a["v"], a["q0"], a["w"], a["dw"], a["t"], a["tau"], a["state"], a["cfit"],
                          a["fit_idx"], a["q"])
     want = np.concatenate([np.einsum("ni,ni->n", sdt, a["q"])[:, None],
@@ -95,7 +95,7 @@ def test_the_gradient_is_j_r_through_the_lsf() -> None:
     a["v"] = rng.uniform(0.2, 1.0, (a["v"].shape[0], n))
     a["tau"] = rng.uniform(0.0, 2.0, (3, 6, n)).astype(np.float32)
     a["t"] = np.exp(-rng.uniform(0.0, 3.0, (a["q0"].size, n)))
-    st, sdt, cols = _plain(a)
+    _, sdt, cols = _plain(a)
     r = rng.normal(size=(a["q0"].size, geom.n_pix))
     got = shift_gradient(a["v"], a["q0"], a["w"], a["dw"], a["t"], a["tau"], a["state"], a["cfit"],
                          a["fit_idx"], lsf.adjoint(r))
@@ -139,7 +139,7 @@ def test_blocked_matmul_equals_matmul_per_block() -> None:
 @pytest.mark.parametrize("nc", [1, 2, 3, 4, 5])
 @pytest.mark.parametrize("with_jac", [True, False])
 def test_gauss_newton_pieces_equal_their_expression(nc: int, with_jac: bool) -> None:
-    """Residuals, costs, Jacobian, normal matrix and gradient: the one-pass path (<= 4 columns) and the general one."""
+    """Residuals, costs, J, J J^T and J r: the one-pass path (<= 4 columns) and the general one."""
     from engine.sim._kernels import gauss_newton_pieces
 
     rng = np.random.default_rng(nc)
@@ -148,7 +148,8 @@ def test_gauss_newton_pieces_equal_their_expression(nc: int, with_jac: bool) -> 
     obs, rows = rng.normal(size=(nn, n_pix)), np.array([4, 1, 2])
     jac = rng.normal(size=(nn, nc, n_pix))  # without with_jac: the frozen Jacobian of each night
     frozen = jac.copy()
-    normal, resid, cost, grad = np.zeros((nn, nc, nc)), np.zeros((nn, n_pix)), np.zeros(nn), np.zeros((nn, nc))
+    normal, resid = np.zeros((nn, nc, nc)), np.zeros((nn, n_pix))
+    cost, grad = np.zeros(nn), np.zeros((nn, nc))
     gauss_newton_pieces(kx, obs, rows, with_jac, jac, normal, resid, cost, grad)
     r = obs[rows] - kx[:, 0]
     j = np.concatenate([kx[:, 1:2], -kx[:, 2:]], axis=1) if with_jac else frozen[rows]
@@ -179,7 +180,8 @@ def test_optical_depth_lower_bound_and_negated_coefficients() -> None:
     a = _arrays(5, 0)
     coeff = np.random.default_rng(2).uniform(0.0, 2.0, (a["state"].size, a["tau"].shape[1]))
     od = optical_depth(a["tau"], a["state"], coeff)
-    np.testing.assert_array_equal(optical_depth(a["tau"], a["state"], -coeff), -od)  # exact: negation commutes
+    # exact: negation commutes with the sums
+    np.testing.assert_array_equal(optical_depth(a["tau"], a["state"], -coeff), -od)
     cap = float(np.median(od))
     np.testing.assert_array_equal(optical_depth(a["tau"], a["state"], -coeff, lo=-cap), np.maximum(-od, -cap))
     np.testing.assert_array_equal(optical_depth(a["tau"][:, :3], a["state"], -coeff[:, :3], lo=-cap),
