@@ -102,9 +102,14 @@ def _built_path(data: DataDir, site: str, month: int) -> tuple[Any, dict[str, An
 
 
 def load_telluric_state(
-    data: DataDir, site: str, month: int, *, min_nm: float | None = None, max_nm: float | None = None
+    data: DataDir, site: str, month: int, *, min_nm: float | None = None, max_nm: float | None = None,
+    dtype: type[np.floating[Any]] = np.float64,
 ) -> TelluricState:
     """Read a built site-month (optionally a wavelength slice of it).
+
+    ``dtype`` is that of the returned optical depths: float64 by default; float32, the
+    products' own precision, for the simulation's inputs (the same values, half the
+    memory, no float64 copy on the way).
 
     Raises
     ------
@@ -138,7 +143,8 @@ def load_telluric_state(
     for s in SPECIES:
         # slice first (only the requested range in float64); clip the FFT round-off of the
         # synthesis (|tau| < 1e-9 of a chunk's largest optical depth) at zero
-        a = np.maximum(arrays[f"tau_{s}"][sl].astype(np.float64), 0.0)
+        # (the clip is exact in the stored precision, so clipping before the cast is the same)
+        a = np.maximum(arrays[f"tau_{s}"][sl], 0.0, dtype=arrays[f"tau_{s}"].dtype).astype(dtype, copy=False)
         a.setflags(write=False)
         tau[s] = a
     return TelluricState(site, int(month), grid, MappingProxyType(tau), float(meta["pwv_ref_mm"]), meta)

@@ -477,9 +477,9 @@ def data_checksums(config: SimulationConfig, data: DataDir) -> dict[str, str]:
 def _site_templates(data: DataDir, site: str, lo: float, hi: float, species: Sequence[str]) -> SiteTemplates:
     """Twelve monthly states of one site, sliced to a common grid, held as float32.
 
-    Months are read one at a time and converted to float32 (the products'
-    precision) before the next is read: 12 months x 6 species over 350-2500 nm are
-    1.1 GB instead of 2.3 GB.  Each order's slice is cast back to float64, and the
+    Months are read one at a time in float32 (the products' precision, without a
+    float64 copy on the way): 12 months x 6 species over 350-2500 nm are 1.1 GB
+    instead of 2.3 GB.  Each order's slice is cast back to float64, and the
     observation and every template read the same values.
     """
     from engine.atmosphere import load_telluric_state
@@ -488,10 +488,10 @@ def _site_templates(data: DataDir, site: str, lo: float, hi: float, species: Seq
     raw: list[dict[str, NDArray[np.float32]]] = []
     refs: list[float] = []
     for m in range(1, 13):
-        st = load_telluric_state(data, site, m, min_nm=lo, max_nm=hi)
+        st = load_telluric_state(data, site, m, min_nm=lo, max_nm=hi, dtype=np.float32)
         grids.append(st.grid)
         refs.append(float(st.pwv_ref_mm))
-        raw.append({sp: np.asarray(st.tau[sp]).astype(np.float32) for sp in species if sp in st.tau})
+        raw.append({sp: np.asarray(st.tau[sp], dtype=np.float32) for sp in species if sp in st.tau})
         del st
     start = max(g.start for g in grids)
     stop = min(g.stop for g in grids)

@@ -23,6 +23,10 @@ def test_state_contents(built_slices: DataDir) -> None:
         assert v.dtype == np.float64 and not v.flags.writeable and v.shape == (st.grid.n,)
         assert np.all(v >= 0), s
     assert st.tau["h2o"].max() > 1.0  # the 1.18 um water band
+    st32 = load_telluric_state(built_slices, "kitt_peak", 7, dtype=np.float32)  # the simulation's inputs
+    for s, v in st32.tau.items():
+        assert v.dtype == np.float32 and not v.flags.writeable
+        np.testing.assert_array_equal(v.astype(np.float64), st.tau[s])  # the same values
     layers = st.meta["layers"]
     assert len(layers["p_atm"]) == 30 and layers["pwv_mm"] == pytest.approx(st.pwv_ref_mm)
 

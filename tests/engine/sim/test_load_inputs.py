@@ -43,11 +43,14 @@ class _Climate:
 def test_load_inputs_follows_the_contracts(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     calls: list[tuple[str, int, float, float]] = []
 
-    def load_telluric_state(data: DataDir, site: str, month: int, *, min_nm: float, max_nm: float) -> _State:
+    def load_telluric_state(data: DataDir, site: str, month: int, *, min_nm: float, max_nm: float,
+                            dtype: type = np.float64) -> _State:
+        assert dtype is np.float32  # the inputs ask for the products' precision, no float64 copy
         calls.append((site, month, min_nm, max_nm))
         g = LogGrid.covering(min_nm - 0.01 * month, max_nm + 0.01)  # months on slightly different grids
-        tau = {"h2o": gaussian_line_optical_depth(g, [1004.0], [0.4], 1.5),
-               "o2": gaussian_line_optical_depth(g, [1006.0], [0.2 if site == "kitt_peak" else 0.15], 1.5)}
+        tau = {"h2o": gaussian_line_optical_depth(g, [1004.0], [0.4], 1.5).astype(dtype),
+               "o2": gaussian_line_optical_depth(g, [1006.0], [0.2 if site == "kitt_peak" else 0.15],
+                                                 1.5).astype(dtype)}
         return _State(site, month, g, tau, 3.0 + month / 10)
 
     def load_star(data: DataDir, preset: Any, *, min_nm: float, max_nm: float) -> _Star:
