@@ -35,6 +35,7 @@ from pydantic import ValidationError
 from api_schemas import BudgetRequest, BudgetResponse, SweepOut, SweepPoint, SweepRequest
 from engine.data.store import atomic_path
 from service.adapter import InvalidRequest
+from service.problems import ApiProblem
 
 __all__ = ["MAX_POINTS", "SweepStore", "expand", "start_sweep", "sweep_csv", "sweep_status"]
 
@@ -115,6 +116,28 @@ class SweepStore:
             Path(tmp).write_text(json.dumps(doc))
 
 
+def _point_problem(exc: ApiProblem, request: SweepRequest, i: int, values: Any) -> ApiProblem:
+    """A grid point's problem with its fields named as the sweep request names them.
+
+    A budget's problem names its own fields (``star_source``); in a sweep they are
+    ``base.<field>``, or ``axes.<field>`` for a swept one, and the detail says which
+    grid point raised it.
+    """
+    errors = exc.extensions.get("errors")
+    if not errors:
+        return exc
+    swept = {name for name, _ in request.axes.items()}
+    renamed, detail = [], exc.detail
+    for e in errors:
+        field = str(e.get("field", ""))
+        where = f"{'axes' if field in swept else 'base'}.{field}"
+        renamed.append({**e, "field": where})
+        point = f"invalid field {where} (grid point {i} {values}):"
+        detail = detail.replace(f"invalid field {field}:", point, 1)
+    return ApiProblem(exc.status, exc.kind, exc.title, detail, headers=exc.headers,
+                      **{**exc.extensions, "errors": renamed})
+
+
 async def start_sweep(svc: Any, request: SweepRequest) -> dict[str, Any]:
     """Plan every point, submit the ones not cached; returns the stored sweep document.
 
@@ -132,14 +155,15 @@ async def start_sweep(svc: Any, request: SweepRequest) -> dict[str, Any]:
     rows = []
     pending: list[tuple[int, str, Any]] = []
     for i, ((values, req), plan) in enumerate(zip(points, plans, strict=True)):
-        key, body = await svc.lookup(plan)
+        try:
+            key, body = await svc.lookup(plan)
+        except ApiProblem as exc:  # e.g. star_source unavailable: name the sweep's own field
+            raise _point_problem(exc, request, i, values) from exc
         rows.append({"index": i, "values": values, "request": req.model_dump(mode="json", exclude_unset=True),
                      "simulation_id": key, "job_id": None, "n_orders": plan.config.n_orders})
         if body is None:
             pending.append((i, key, plan))
     if pending and not svc.readiness.ready:
-        from service.problems import ApiProblem
-
         retry = svc.settings.ready_retry_after_s
         raise ApiProblem(
             503, "data-missing", "Data products missing",

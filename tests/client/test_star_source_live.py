@@ -82,3 +82,15 @@ def test_phoenix_mirror_budget_through_a_real_server(mirror_server: tuple[str, l
     assert budget["ranges"][0]["photon_limited_m_s"] > 0
     again = httpx.post(f"{url}/v1/budgets", json=BODY, timeout=60.0)
     assert again.status_code == 200 and again.headers["x-cache"] == "hit" and len(requests) == 9
+
+
+def test_sweep_with_an_unreachable_phoenix_names_base_star_source(offline_server: str) -> None:
+    """A sweep's grid point that cannot have its PHOENIX star: the problem names the sweep's field."""
+    sweep = {"base": BODY, "axes": {"resolving_power": [30_000, 40_000]}}
+    r = httpx.post(f"{offline_server}/v1/sweeps", json=sweep, timeout=60.0)
+    assert r.status_code == 503, r.text
+    assert r.headers["content-type"].startswith("application/problem+json") and "retry-after" in r.headers
+    p = r.json()
+    assert [e["field"] for e in p["errors"]] == ["base.star_source"]
+    assert "invalid field base.star_source (grid point 0" in p["detail"]
+    assert "TELLURIC_RV_PHOENIX_URL" in p["detail"]
