@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, StrictInt
 
 from api_schemas._base import StrictModel
 
@@ -36,12 +36,12 @@ class UncertaintyRequest(StrictModel):
         description="moving-block (circular) bootstrap over the time-ordered nights; the nights are "
         "correlated through the barycentric correction, so i.i.d. resampling would be too narrow",
     )
-    n_resamples: int = Field(default=1000, ge=100, le=20_000, description="bootstrap resamples")
-    block_length_nights: int | None = Field(
+    n_resamples: StrictInt = Field(default=1000, ge=100, le=20_000, description="bootstrap resamples")
+    block_length_nights: StrictInt | None = Field(
         default=None, ge=1, le=1000,
         description="nights per block; default: Politis & White (2004) automatic choice per series",
     )
-    seed: int = Field(default=0, ge=0, le=2**63 - 1, description="seed of the resampling")
+    seed: StrictInt = Field(default=0, ge=0, le=2**63 - 1, description="seed of the resampling")
 
 
 class UncertaintyOut(StrictModel):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Self
 
-from pydantic import Field, model_validator
+from pydantic import Field, StrictFloat, StrictInt, model_validator
 
 from api_schemas._base import SiteId, StarId, StrictModel
 from api_schemas.budgets import BudgetRequest, BudgetResponse, Coverage
@@ -19,15 +19,15 @@ _AXIS = dict(default=None, min_length=1, max_length=64)
 class SweepAxes(StrictModel):
     """Values per design axis; the grid is their Cartesian product (axes in this order)."""
 
-    resolving_power: list[float] | None = Field(**_AXIS, description="R values")  # type: ignore[call-overload]
-    sampling_px_per_resel: list[float] | None = Field(**_AXIS, description="pixels per FWHM")  # type: ignore[call-overload]
+    resolving_power: list[StrictFloat] | None = Field(**_AXIS, description="R values")  # type: ignore[call-overload]
+    sampling_px_per_resel: list[StrictFloat] | None = Field(**_AXIS, description="pixels per FWHM")  # type: ignore[call-overload]
     site: list[SiteId] | None = Field(**_AXIS)  # type: ignore[call-overload]
     mismatch_site: list[SiteId] | None = Field(**_AXIS)  # type: ignore[call-overload]
     star: list[StarId] | None = Field(**_AXIS)  # type: ignore[call-overload]
     coverage: list[Coverage] | None = Field(**_AXIS)  # type: ignore[call-overload]
-    n_nights: list[int] | None = Field(**_AXIS)  # type: ignore[call-overload]
-    bc_amplitude_km_s: list[float] | None = Field(**_AXIS)  # type: ignore[call-overload]
-    snr_photon: list[float] | None = Field(**_AXIS)  # type: ignore[call-overload]
+    n_nights: list[StrictInt] | None = Field(**_AXIS)  # type: ignore[call-overload]
+    bc_amplitude_km_s: list[StrictFloat] | None = Field(**_AXIS)  # type: ignore[call-overload]
+    snr_photon: list[StrictFloat] | None = Field(**_AXIS)  # type: ignore[call-overload]
 
     def items(self) -> list[tuple[str, list[Any]]]:
         """(axis, values) of the axes given, in declaration order."""

@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 from typing import Literal, Self
 
-from pydantic import Field, model_validator
+from pydantic import Field, StrictFloat, StrictInt, model_validator
 
 from api_schemas._base import SiteId, StrictModel
 
@@ -33,15 +33,23 @@ class ExposureSpec(StrictModel):
     (``engine.sim.photon_model``; zero points of Bessell et al. 1998 and 2MASS, Cohen et al.
     2003; star shape: a blackbody of the preset's Teff)."""
 
-    magnitude: float = Field(ge=-5.0, le=30.0, description="Vega magnitude in band")
+    magnitude: StrictFloat = Field(ge=-5.0, le=30.0, description="Vega magnitude in band")
     band: Band = Field(default="V", description="band of the magnitude (K = 2MASS Ks)")
-    aperture_m: float = Field(default=4.0, gt=0.0, le=100.0, description="telescope diameter, m")
-    obstruction_m: float = Field(default=0.0, ge=0.0, lt=100.0, description="central obstruction diameter, m")
-    throughput: float = Field(default=0.1, gt=0.0, le=1.0, description="total efficiency, atmosphere to e-")
-    exposure_s: float = Field(default=600.0, gt=0.0, le=1e6, description="integration time, s")
-    read_noise_e: float = Field(default=0.0, ge=0.0, le=1000.0, description="read noise per pixel, e- rms")
-    dark_e_s: float = Field(default=0.0, ge=0.0, le=1e4, description="dark current per pixel, e-/s")
-    spatial_px: float = Field(default=1.0, ge=1.0, le=1000.0, description="pixels summed across the order")
+    aperture_m: StrictFloat = Field(default=4.0, gt=0.0, le=100.0, description="telescope diameter, m")
+    obstruction_m: StrictFloat = Field(
+        default=0.0, ge=0.0, lt=100.0, description="central obstruction diameter, m",
+    )
+    throughput: StrictFloat = Field(
+        default=0.1, gt=0.0, le=1.0, description="total efficiency, atmosphere to e-",
+    )
+    exposure_s: StrictFloat = Field(default=600.0, gt=0.0, le=1e6, description="integration time, s")
+    read_noise_e: StrictFloat = Field(
+        default=0.0, ge=0.0, le=1000.0, description="read noise per pixel, e- rms",
+    )
+    dark_e_s: StrictFloat = Field(default=0.0, ge=0.0, le=1e4, description="dark current per pixel, e-/s")
+    spatial_px: StrictFloat = Field(
+        default=1.0, ge=1.0, le=1000.0, description="pixels summed across the order",
+    )
 
     @model_validator(mode="after")
     def _obstruction(self) -> Self:
@@ -54,16 +62,16 @@ class InstrumentIn(StrictModel):
     """A user instrument arm: range, R, sampling, optional site and order count."""
 
     id: str = Field(min_length=1, max_length=48, pattern=r"^[A-Za-z0-9_.\-]+$", description="unique id")
-    min_nm: float = Field(ge=300.0, le=5000.0, description="lower edge, vacuum nm")
-    max_nm: float = Field(ge=300.0, le=5000.0, description="upper edge, vacuum nm")
-    resolving_power: float = Field(ge=1_000.0, le=300_000.0, description="R = lambda / FWHM")
-    sampling_px_per_resel: float = Field(default=3.0, ge=1.0, le=10.0, description="pixels per FWHM")
-    n_orders: int | None = Field(
+    min_nm: StrictFloat = Field(ge=300.0, le=5000.0, description="lower edge, vacuum nm")
+    max_nm: StrictFloat = Field(ge=300.0, le=5000.0, description="upper edge, vacuum nm")
+    resolving_power: StrictFloat = Field(ge=1_000.0, le=300_000.0, description="R = lambda / FWHM")
+    sampling_px_per_resel: StrictFloat = Field(default=3.0, ge=1.0, le=10.0, description="pixels per FWHM")
+    n_orders: StrictInt | None = Field(
         default=None, ge=1, le=2000, description="orders over the range (default: about 40 per octave)"
     )
     site: SiteId | None = Field(default=None, description="site of the instrument (default: the request's)")
     description: str = Field(default="", max_length=500)
-    order_edges_nm: list[float] | None = Field(
+    order_edges_nm: list[StrictFloat] | None = Field(
         default=None, min_length=2, max_length=2001,
         description="custom order table: increasing edges from min_nm to max_nm (sets n_orders)",
     )

@@ -62,3 +62,19 @@ def test_async_client_sweep(live_server: str) -> None:
 
     sweep = asyncio.run(go())
     assert sweep.state == "done" and sweep.points[0].budget is not None
+
+
+@pytest.mark.parametrize(("path", "body", "field"), [
+    ("/v1/budgets", {**BASE, "uncertainty": {"n_resamples": "1000"}}, "uncertainty.n_resamples"),
+    ("/v1/budgets", {**BASE, "uncertainty": {"seed": True}}, "uncertainty.seed"),
+    ("/v1/budgets", {**BASE, "exposure": {"magnitude": "10"}}, "exposure.magnitude"),
+    ("/v1/sweeps", {"base": BASE, "axes": {"resolving_power": ["30000", 40_000]}}, "axes.resolving_power.0"),
+    ("/v1/sweeps", {"base": BASE, "axes": {"n_nights": [12, "20"]}}, "axes.n_nights.1"),
+])
+def test_numbers_given_as_strings_are_422_naming_the_field(live_server: str, path: str, body: dict[str, Any],
+                                                           field: str) -> None:
+    """A number sent as a JSON string (or a bool for an int) is refused, as in the budget's own fields."""
+    r = httpx.post(f"{live_server}{path}", json=body, timeout=30)
+    assert r.status_code == 422, r.text
+    assert r.headers["content-type"].startswith("application/problem+json")
+    assert field in [e["field"] for e in r.json()["errors"]], r.json()
