@@ -12,7 +12,12 @@ Run by the server at startup and then every ``prune_interval_s`` (see
   an order entry only once unused for an hour.
   Keys in ``keep`` (computations in flight) are never removed;
 - quarantined entries (``*.corrupt``) older than the job retention and temporary files
-  that a killed writer left (``.<name>.*``, older than an hour) are deleted.
+  that a killed writer left (``.<name>.*``, older than an hour) are deleted;
+- unpacked product copies (``cache/unpacked/<sha256>/``, :mod:`engine.data.unpacked`)
+  whose sha256 no built product's sidecar records any more (the product deleted or
+  rebuilt), and dead writers' temporary folders older than an hour, are deleted.  The copies of the built
+  products stay: they are the products' uncompressed form, not results, and do not
+  count toward ``cache_max_bytes`` (``cache_usage`` reports them as ``unpacked_bytes``).
 
 A pruned simulation is recomputed on the next POST of its budget.
 """
@@ -27,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 from engine.data import DataDir
+from engine.data.store import read_json
+from engine.data.unpacked import orphaned_copies
 
 __all__ = ["PruneReport", "cache_usage", "prune"]
 
@@ -66,10 +73,24 @@ def _size(path: Path) -> int:
 
 
 def cache_usage(data: DataDir) -> dict[str, int]:
-    """Bytes used by simulations and by rendered figures."""
+    """Bytes used by simulations, by rendered figures and by the unpacked product copies."""
     sims = sum(_size(p) for p in data.simulations.glob("*.npz"))
     figs = sum(_size(p) for p in _figures_root(data).rglob("*.png"))
-    return {"simulations_bytes": sims, "figures_bytes": figs}
+    unpacked = sum(_size(p) for p in (data.cache / "unpacked").rglob("*") if p.is_file())
+    return {"simulations_bytes": sims, "figures_bytes": figs, "unpacked_bytes": unpacked}
+
+
+def _built_shas(data: DataDir) -> set[str]:
+    """The sha256 that the built products' sidecars record (``products/**/<file>.npz.json``)."""
+    out = set()
+    for sidecar in (data.root / "products").rglob("*.npz.json"):
+        try:
+            sha = read_json(sidecar).get("sha256")
+        except (OSError, ValueError):
+            continue
+        if isinstance(sha, str) and sidecar.with_name(sidecar.name[: -len(".json")]).is_file():
+            out.add(sha)
+    return out
 
 
 def _remove(path: Path, dry_run: bool) -> int:
@@ -126,6 +147,11 @@ def prune(
             if now - p.stat().st_mtime > job_retention_s:
                 freed += _remove(p, dry_run)
                 files += 1
+    for folder, size in orphaned_copies(data.cache, _built_shas(data), now=now, stale_s=STALE_TEMP_S):
+        if not dry_run:
+            shutil.rmtree(folder, ignore_errors=True)
+        freed += size
+        files += 1
     entries = []
     for p in data.simulations.glob("*.npz") if data.simulations.exists() else ():
         try:

@@ -33,7 +33,7 @@ import logging
 import os
 import shutil
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from engine.data.store import load_arrays, read_json, sha256_file
 
-__all__ = ["FORMAT", "UnpackedError", "product_arrays", "unpacked_dir"]
+__all__ = ["FORMAT", "UnpackedError", "orphaned_copies", "product_arrays", "unpacked_dir"]
 
 log = logging.getLogger("telluric_rv.engine.data")
 
@@ -188,3 +188,44 @@ def product_arrays(npz: Path, cache_root: Path, sha256: str | None = None
         log.warning("cannot write the unpacked copy of %s (%s): reading the .npz", npz, exc)
         return load_arrays(npz)
     return _open(folder, sha256)
+
+
+def _folder_bytes(folder: Path) -> int:
+    total = 0
+    for f in folder.rglob("*"):
+        try:
+            total += f.stat().st_size if f.is_file() else 0
+        except OSError:
+            continue
+    return total
+
+
+def orphaned_copies(cache_root: Path, needed: Collection[str], *, now: float,
+                    stale_s: float) -> list[tuple[Path, int]]:
+    """Unpacked copies that no built product needs any more, with their sizes in bytes.
+
+    ``needed`` holds the sha256 of every built product (their sidecars').  A copy is
+    orphaned when its folder's sha256 is not among them (the product was deleted, or
+    rebuilt and its new copy replaces this one); a temporary folder (``.<sha256>.*``)
+    once it is older than ``stale_s`` (its writer died).  A copy is matched by its
+    sha256 only, so a data directory moved elsewhere keeps its copies.  Used by the
+    service's retention (``telluric-rv cache prune``); a removed copy is rebuilt on
+    the next read of its product.
+    """
+    root = Path(cache_root) / "unpacked"
+    if not root.is_dir():
+        return []
+    keep = set(needed)
+    out: list[tuple[Path, int]] = []
+    for folder in root.iterdir():
+        if not folder.is_dir():
+            continue
+        if folder.name.startswith("."):
+            try:
+                if now - folder.stat().st_mtime > stale_s:
+                    out.append((folder, _folder_bytes(folder)))
+            except OSError:
+                pass
+        elif folder.name not in keep:
+            out.append((folder, _folder_bytes(folder)))
+    return out

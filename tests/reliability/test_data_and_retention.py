@@ -112,3 +112,28 @@ def test_cache_prune_command(tmp_path: Path) -> None:
     out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, check=True)
     assert "deleted 0 finished job(s), 1 simulation(s)" in out.stdout, out.stdout + out.stderr
     assert [p.name for p in data.simulations.glob("*.npz")] == [keep.name]
+
+
+def test_prune_removes_unpacked_copies_no_product_needs(tmp_path: Path) -> None:
+    """Retention drops the unpacked copy of a deleted product and keeps that of a built one."""
+    from engine.data.store import sha256_file
+    from engine.data.unpacked import product_arrays, unpacked_dir
+    from service.retention import cache_usage
+
+    data = DataDir(tmp_path / "data")
+    shas = {}
+    for name in ("kept", "gone"):
+        path = data.root / "products" / f"{name}.npz"
+        save_arrays(path, {"x": np.arange(50_000.0)}, {"name": name})
+        shas[name] = sha256_file(path)
+        path.with_name(path.name + ".json").write_text(f'{{"sha256": "{shas[name]}"}}')
+        product_arrays(path, data.cache)
+    (data.root / "products" / "gone.npz").unlink()
+    before = cache_usage(data)["unpacked_bytes"]
+    dry = prune(data, dry_run=True)
+    assert dry.files_deleted == 1 and unpacked_dir(data.cache, shas["gone"]).exists()
+    report = prune(data)
+    assert report.files_deleted == 1 and report.bytes_freed > 400_000
+    assert not unpacked_dir(data.cache, shas["gone"]).exists()
+    assert unpacked_dir(data.cache, shas["kept"]).exists()
+    assert cache_usage(data)["unpacked_bytes"] == before - report.bytes_freed

@@ -130,3 +130,28 @@ def test_read_only_cache_falls_back_to_the_npz(tmp_path: Path) -> None:
     finally:
         ro.chmod(0o755)
     _equal(got, load_arrays(path)[0])
+
+
+def test_orphaned_copies_are_those_no_built_product_needs(tmp_path: Path) -> None:
+    """Copies whose sha256 no product records, and a dead writer's old temporary folder."""
+    import os
+    import time
+
+    from engine.data.unpacked import orphaned_copies
+
+    cache = tmp_path / "cache"
+    shas = {}
+    for name, seed in (("kept", 1), ("gone", 2), ("moved", 3)):
+        path, shas[name] = _product(tmp_path, f"{name}.npz", seed=seed)
+        product_arrays(path, cache)
+    old_tmp = cache / "unpacked" / f".{shas['kept']}.old"
+    new_tmp = cache / "unpacked" / f".{shas['kept']}.new"
+    old_tmp.mkdir()
+    new_tmp.mkdir()
+    (old_tmp / "x.npy").write_bytes(b"\0" * 100)
+    os.utime(old_tmp, (time.time() - 7200, time.time() - 7200))
+    needed = {shas["kept"], shas["moved"]}  # "moved": matched by its sha256 wherever its product lives
+    found = dict(orphaned_copies(cache, needed, now=time.time(), stale_s=3600.0))
+    assert set(found) == {unpacked_dir(cache, shas["gone"]), old_tmp}
+    assert found[unpacked_dir(cache, shas["gone"])] > 100_000 and found[old_tmp] == 100
+    assert orphaned_copies(tmp_path / "nowhere", needed, now=time.time(), stale_s=3600.0) == []
