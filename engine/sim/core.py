@@ -462,7 +462,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
                    tol_delta: float, stats: _FMStats, chord_first: bool = False,
                    alpha0: FloatArray | None = None, batch: int = 8,
                    clock: _Clock | None = None, stage: str = "fm",
-                   exact_start: bool = False) -> tuple[FloatArray, FloatArray]:
+                   exact_start: bool = False,
+                   start_model: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
     """Least-squares fit of (delta, alpha_fit) for every night of an order.
 
     The result is each night's least-squares optimum, the root of the exact gradient
@@ -491,7 +492,11 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
       comes first, and a night whose residual there is rounding noise
       (``|r|^2 <= 1e-24 |obs|^2``) stops at its start: ``|r|^2 >= 0`` everywhere, so no
       other point fits better.  This certificate replaces the first Jacobian (``2 +
-      n_fit`` rows) of every such night.
+      n_fit`` rows) of every such night.  ``start_model`` (nights x pixels), when the
+      caller already holds the model at the start, replaces that evaluation too: the
+      noise-free observation is the perfect model at the simulated shift (the same
+      expression, ``K[S(x - delta_obs) exp(-sum_s a_ns tau_s)]``; the forward model's
+      ``OD_MAX`` cap changes samples below 2.2e-308, whose squares underflow to 0).
 
     A step that raised the residual is halved and re-evaluated with the exact gradient.
     ``alpha0`` (nights x species) starts the fitted strengths (default 1).  All nights
@@ -524,8 +529,12 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
     ev = _Evaluator(lsf, shifter, obs, tau, coeff, state, fit_idx, theta, batch, clock, stage)
     normal, cost_all, grad = ev.normal, ev.cost, ev.grad
     if exact_start:  # the start certified as the optimum where its residual is rounding noise
-        with np.errstate(over="ignore", invalid="ignore"):
-            ev.evaluate(np.arange(nn), False)
+        if start_model is not None:
+            np.subtract(obs, start_model, out=ev.resid)
+            cost_all[:] = np.einsum("ij,ij->i", ev.resid, ev.resid)
+        else:
+            with np.errstate(over="ignore", invalid="ignore"):
+                ev.evaluate(np.arange(nn), False)
         active &= ~(cost_all <= exact_fit)
 
     for it in range(max_iter + 1):
@@ -777,6 +786,7 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
                                 task.spline_order)
             edge_count[name] += int(edge.sum())
             deltas[name][sel] = np.where(edge, np.nan, d)
+    noiseless_truth = fm_start == "truth" and task.noise_snr == 0.0
     for name in fm:
         clock(f"fm:{name}")
         mism = name == "forward_model_mismatch"
@@ -791,7 +801,9 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
             task.scale_mismatch if mism else task.scale_true,
             task.state_mismatch if mism else task.state_true, fit[name], delta0, task.fm_max_iter, tol_delta,
             stats[name], chord_first=not mism, alpha0=alpha0, clock=clock, stage=f"fm:{name}",
-            exact_start=not mism and fm_start == "truth" and task.noise_snr == 0.0)
+            exact_start=not mism and noiseless_truth,
+            # the noise-free observation is the perfect model at its start (the simulated shift)
+            start_model=obs_all if not mism and noiseless_truth else None)
         deltas[name][:] = d_fm
         binned_sumsq(resid, bins_all, chunk, resid_sumsq[name])
 

@@ -102,7 +102,8 @@ def test_stage_timings_cover_every_method() -> None:
     with_t = run_order(task, timings=timings)
     for m in cfg.methods:
         assert any(k.startswith(("ccf:" + m, "fm:" + m)) for k in timings), m
-    assert {"setup", "observation", "fm:forward_model:K", "fm:forward_model:native"} <= set(timings)
+    stages = {"setup", "observation", "fm:forward_model_mismatch:K", "fm:forward_model_mismatch:native"}
+    assert stages <= set(timings)
     assert all(v >= 0.0 for v in timings.values())
     without = run_order(task)
     for m in cfg.methods:  # timing is an execution detail
@@ -145,3 +146,30 @@ def test_depth_bins_equal_digitize() -> None:
     np.testing.assert_array_equal(bins, want)
     np.testing.assert_array_equal(counts, np.bincount(want.ravel(), minlength=N_DEPTH_BINS))
     assert worst == np.max(1.0 - tconv)
+
+
+def test_noiseless_observation_certifies_the_perfect_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The noise-free observation is the perfect model at the truth: taking its residual from
+    the observation (no model evaluation) gives the same shifts and residuals, bit for bit,
+    as evaluating the model there; the saturated lines also meet the ``OD_MAX`` cap."""
+    from engine.sim import core
+
+    lines = {"h2o": ([1002.0, 1006.0, 1010.0, 1012.0], [2000.0, 0.8, 5.0, 0.2]), "o2": ([1003.0], [0.004])}
+    cfg = SimulationConfig(min_nm=1000.0, max_nm=1016.0, n_orders=1, n_nights=36)
+    task = _tasks(cfg, star_lines_per_nm=3.0, telluric_lines=lines)[0]
+    seen: list[bool] = []
+    fit = core._forward_model
+
+    def evaluated(*args: object, start_model: object = None, **kw: object) -> object:
+        seen.append(start_model is not None)
+        return fit(*args, **kw)  # type: ignore[arg-type]
+
+    given = run_order(task)
+    monkeypatch.setattr(core, "_forward_model", evaluated)
+    evaluated_start = run_order(task)
+    assert seen == [True, False]  # the perfect model was handed the observation; the mismatched one not
+    for m in FORWARD_MODELS:
+        np.testing.assert_array_equal(given.rv_m_s[m], evaluated_start.rv_m_s[m])
+        np.testing.assert_array_equal(given.resid_sumsq[m], evaluated_start.resid_sumsq[m])
+    assert given.fm_iterations["forward_model"] == 0
+    np.testing.assert_array_equal(given.rv_m_s["forward_model"], 0.0)
