@@ -378,7 +378,7 @@ def gather_matvec(a: NDArray[np.float64], rows: NDArray[np.int64],
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # dot products: vectorised sums
-def _gauss_newton_pieces(kx, obs, rows, with_jac, jac, normal, resid, cost, grad):  # type: ignore[no-untyped-def]  # pragma: no cover
+def _gauss_newton_pieces(kx, obs, rows, with_jac, jac, jac_rows, normal, resid, cost, grad):  # type: ignore[no-untyped-def]  # pragma: no cover
     n = obs.shape[1]
     nc = jac.shape[1]
     zero = np.zeros(n)
@@ -388,7 +388,7 @@ def _gauss_newton_pieces(kx, obs, rows, with_jac, jac, normal, resid, cost, grad
         o = obs[g]
         m = kx[k, 0]
         r = resid[g]
-        jg = jac[g]
+        jg = jac[jac_rows[k]]
         if with_jac and nc <= 4:  # up to three fitted species: one pass, every sum in a register
             d = kx[k, 1]
             s1 = kx[k, 2] if nc > 1 else zero  # absent columns read zeros and write to junk
@@ -465,18 +465,25 @@ def _gauss_newton_pieces(kx, obs, rows, with_jac, jac, normal, resid, cost, grad
 def gauss_newton_pieces(kx: NDArray[np.float64], obs: NDArray[np.float64], rows: NDArray[np.int64],
                         with_jac: bool, jac: NDArray[np.float64], normal: NDArray[np.float64],
                         resid: NDArray[np.float64], cost: NDArray[np.float64],
-                        grad: NDArray[np.float64]) -> None:
+                        grad: NDArray[np.float64], jac_rows: NDArray[np.int64] | None = None) -> None:
     """Residuals, costs and the normal equations of some nights from their K-convolved blocks.
 
     ``kx[k]`` holds night ``g = rows[k]``'s ``[K(S T), K(S' T), K(S T a_s tau_s) ...]``
-    (only the first with ``with_jac`` False).  Writes, for each such night::
+    (only the first with ``with_jac`` False).  Writes, for each such night (``j =
+    jac_rows[k]``, default ``g``)::
 
         resid[g] = obs[g] - kx[k, 0]            cost[g] = |resid[g]|^2
-        jac[g]   = [kx[k, 1], -kx[k, 2], ...]   normal[g] = jac[g] jac[g]^T   (with_jac)
-        grad[g]  = jac[g] resid[g]              (with the night's current or frozen jac)
+        jac[j]   = [kx[k, 1], -kx[k, 2], ...]   normal[g] = jac[j] jac[j]^T   (with_jac)
+        grad[g]  = jac[j] resid[g]              (with the night's current or frozen jac)
+
+    ``jac_rows`` lets a fit that never reuses a Jacobian keep it in a batch-sized scratch
+    (``jac_rows = 0, 1, ...``); a ``jac`` of zero columns computes no ``grad``.
     """
-    _gauss_newton_pieces(kx, obs, np.ascontiguousarray(rows, dtype=np.int64), with_jac, jac, normal,
-                         resid, cost, grad)
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    jrows = rows if jac_rows is None else np.ascontiguousarray(jac_rows, dtype=np.int64)
+    if jrows.size != rows.size:
+        raise ValueError(f"jac_rows has {jrows.size} rows for {rows.size} nights")
+    _gauss_newton_pieces(kx, obs, rows, with_jac, jac, jrows, normal, resid, cost, grad)
 
 
 #: SciPy's BLAS ``dgemm`` (Fortran interface, column-major), called from compiled code.

@@ -391,14 +391,19 @@ class _Evaluator:
 
     def __init__(self, lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauArray,
                  coeff: FloatArray, state: NDArray[np.int64], fit_idx: NDArray[np.int64],
-                 theta: FloatArray, batch: int, clock: _Clock | None = None, stage: str = "fm") -> None:
+                 theta: FloatArray, batch: int, clock: _Clock | None = None, stage: str = "fm",
+                 keep_jac: bool = True) -> None:
         nn, nf = obs.shape[0], fit_idx.size
         self.clock, self.stage = clock if clock is not None else _Clock(None), stage
         self.lsf, self.shifter, self.obs, self.tau, self.coeff = lsf, shifter, obs, tau, coeff
         self.state, self.fit_idx, self.theta, self.batch = state, fit_idx, theta, batch
         self.cfit = np.ascontiguousarray(coeff[:, fit_idx])
         self.resid = np.zeros_like(obs)
-        self.jac = np.zeros((nn, 1 + nf, lsf.n_pix))
+        # keep_jac: every night's J for chord steps (nights x (1 + n_fit) x pixels, up to ~50 MB);
+        # else one batch's, in cache, and model-only evaluations compute no J r
+        self.keep_jac = keep_jac
+        self.jac = np.zeros((nn if keep_jac else min(batch, nn), 1 + nf, lsf.n_pix))
+        self._no_jac = np.zeros((1, 0, lsf.n_pix))
         self.normal = np.zeros((nn, 1 + nf, 1 + nf))
         self.cost = np.zeros(nn)
         self.grad = np.zeros((nn, 1 + nf))
@@ -427,7 +432,10 @@ class _Evaluator:
             yield sel, t, blocks, taps
 
     def evaluate(self, nights: NDArray[np.int64], with_jac: bool) -> None:
-        """Residuals, costs and ``J r`` of ``nights`` (with_jac: a new ``J`` and ``J J^T``)."""
+        """Residuals, costs and ``J r`` of ``nights`` (with_jac: a new ``J`` and ``J J^T``).
+
+        Without ``keep_jac`` a model-only evaluation (``with_jac`` False) leaves ``J r`` as it was.
+        """
         if nights.size == 0:
             return
         lsf, n_nat = self.lsf, self.tau.shape[2]
@@ -435,8 +443,13 @@ class _Evaluator:
             self.clock(self.stage + ":K")  # the model and the Jacobian columns through K in one call
             kx = lsf(blocks.reshape(-1, n_nat) if with_jac else blocks[:, 0])
             self.clock(self.stage)
-            gauss_newton_pieces(kx.reshape(sel.size, -1, lsf.n_pix), self.obs, sel, with_jac, self.jac,
-                                self.normal, self.resid, self.cost, self.grad)
+            if self.keep_jac:
+                jac, jac_rows = self.jac, sel
+            else:  # the batch's own J (with_jac), or none: no J r for a model-only evaluation
+                jac = self.jac if with_jac else self._no_jac
+                jac_rows = np.arange(sel.size) if with_jac else np.zeros(sel.size, dtype=np.int64)
+            gauss_newton_pieces(kx.reshape(sel.size, -1, lsf.n_pix), self.obs, sel, with_jac, jac,
+                                self.normal, self.resid, self.cost, self.grad, jac_rows)
 
     def gradient(self, nights: NDArray[np.int64]) -> None:
         """Residuals, costs and the exact gradient ``J r`` of ``nights`` without ``J``.
@@ -526,7 +539,9 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
     # a perfect fit's residual is rounding noise: the chord's fixed point is then the optimum
     exact_fit = _EXACT_FIT * np.einsum("ij,ij->i", obs, obs)
 
-    ev = _Evaluator(lsf, shifter, obs, tau, coeff, state, fit_idx, theta, batch, clock, stage)
+    # only chord steps reuse a night's Jacobian: without them one batch's is kept
+    ev = _Evaluator(lsf, shifter, obs, tau, coeff, state, fit_idx, theta, batch, clock, stage,
+                    keep_jac=chord_first)
     normal, cost_all, grad = ev.normal, ev.cost, ev.grad
     if exact_start:  # the start certified as the optimum where its residual is rounding noise
         if start_model is not None:

@@ -186,3 +186,30 @@ def test_optical_depth_lower_bound_and_negated_coefficients() -> None:
     np.testing.assert_array_equal(optical_depth(a["tau"], a["state"], -coeff, lo=-cap), np.maximum(-od, -cap))
     np.testing.assert_array_equal(optical_depth(a["tau"][:, :3], a["state"], -coeff[:, :3], lo=-cap),
                                   np.maximum(optical_depth(a["tau"][:, :3], a["state"], -coeff[:, :3]), -cap))
+
+
+def test_gauss_newton_pieces_with_a_batch_scratch_jacobian() -> None:
+    """``jac_rows``: J of a batch in a scratch array (same pieces); zero columns: no ``J r``."""
+    from engine.sim._kernels import gauss_newton_pieces
+
+    rng = np.random.default_rng(9)
+    nn, n_pix, nc = 6, 97, 3
+    kx = rng.normal(size=(2, 1 + nc, n_pix))
+    obs, rows = rng.normal(size=(nn, n_pix)), np.array([5, 2])
+    full = [np.zeros((nn, nc, n_pix)), np.zeros((nn, nc, nc)), np.zeros((nn, n_pix)), np.zeros(nn),
+            np.zeros((nn, nc))]
+    gauss_newton_pieces(kx, obs, rows, True, *full)
+    scratch = [np.zeros((2, nc, n_pix)), np.zeros((nn, nc, nc)), np.zeros((nn, n_pix)), np.zeros(nn),
+               np.zeros((nn, nc))]
+    gauss_newton_pieces(kx, obs, rows, True, *scratch, jac_rows=np.arange(2))
+    np.testing.assert_array_equal(scratch[0], full[0][rows])
+    for got, want in zip(scratch[1:], full[1:], strict=True):
+        np.testing.assert_array_equal(got, want)
+    grad = np.full((nn, nc), 7.0)
+    cost = np.zeros(nn)
+    gauss_newton_pieces(kx[:, :1], obs, rows, False, np.zeros((1, 0, n_pix)), np.zeros((nn, nc, nc)),
+                        np.zeros((nn, n_pix)), cost, grad, jac_rows=np.zeros(2, dtype=np.int64))
+    np.testing.assert_array_equal(grad, 7.0)  # left as it was
+    np.testing.assert_allclose(cost[rows], full[3][rows], rtol=1e-13)
+    with pytest.raises(ValueError, match="jac_rows"):
+        gauss_newton_pieces(kx, obs, rows, True, *scratch, jac_rows=np.arange(3))
