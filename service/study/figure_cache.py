@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
+import os
 import sys
-from collections.abc import Callable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -218,20 +222,72 @@ def write_figures(folder: Path, results: Mapping[str, Any], options: StudyOption
     if len(results) >= 2:
         jobs.append(("fig5_information_content", results,
                      lambda: F.information_content_figure(results, snr_photon=options.snr_photon)))
+    keys = [_figure_key(stem, deps, options) for stem, deps, _ in jobs]
+    stored = [store.get(key) for key in keys]
+    rendered = _render_all([draw for (_, _, draw), png in zip(jobs, stored, strict=True) if png is None],
+                           options.figure_dpi, options.workers, native)
     figs: dict[str, Path] = {}
-    for k, (stem, deps, draw) in enumerate(jobs):
-        key = _figure_key(stem, deps, options)
-        png = store.get(key)
+    for k, ((stem, _, _), key, png) in enumerate(zip(jobs, keys, stored, strict=True)):
         if png is None:
-            try:
-                png = F.figure_png(draw(), dpi=options.figure_dpi)
-            except F.FigureError as exc:
-                notes.append(str(exc))
+            got = next(rendered)
+            if isinstance(got, str):  # the figure could not be drawn: a note in the report
+                notes.append(got)
                 continue
+            png = got
             store.put(key, png)
         figs[stem] = _write_bytes(folder / f"{stem}.png", png)
         report("figures", (k + 1) / len(jobs), stem)
     return figs
+
+
+#: The figures being rendered by :func:`_render_all`'s forked processes (set before they fork).
+_DRAWS: list[Callable[[], Any]] = []
+
+
+def _render(k: int, dpi: int) -> bytes | str:
+    """PNG of figure ``k`` of :data:`_DRAWS`, or the :class:`FigureError` text if it cannot be drawn."""
+    try:
+        return F.figure_png(_DRAWS[k](), dpi=dpi)
+    except F.FigureError as exc:
+        return str(exc)
+
+
+def _render_all(draws: Sequence[Callable[[], Any]], dpi: int, workers: int,
+                native: NativeSpectra) -> Iterator[bytes | str]:
+    """The figures' PNGs (or error texts) in order, drawn by up to ``workers`` processes.
+
+    The figures are independent matplotlib renderings (Agg) of results already in
+    memory: forked processes share those results and draw in parallel; the bytes are
+    the same as drawn here.  The native spectra are read first, in this process, so the
+    forks share them.  One figure, one worker, a platform without ``fork``, or a caller
+    with other threads running (a server's): drawn here, one by one.
+    """
+    workers = min(workers, len(draws), os.cpu_count() or 1)
+    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods() or not _safe_to_fork():
+        for k in range(len(draws)):
+            yield _render_with(draws, k, dpi)
+        return
+    native.get()
+    _DRAWS[:] = draws
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            yield from pool.map(_render, range(len(draws)), [dpi] * len(draws))
+    finally:
+        _DRAWS.clear()
+
+
+def _safe_to_fork() -> bool:
+    """Called from the main thread, no other thread running but daemons (e.g. tqdm's monitor)."""
+    main = threading.main_thread()
+    return threading.current_thread() is main and not any(
+        t is not main and not t.daemon and t.is_alive() for t in threading.enumerate())
+
+
+def _render_with(draws: Sequence[Callable[[], Any]], k: int, dpi: int) -> bytes | str:
+    try:
+        return F.figure_png(draws[k](), dpi=dpi)
+    except F.FigureError as exc:
+        return str(exc)
 
 
 def _order_spectra(result: SimulationResult, star: tuple[np.ndarray, np.ndarray],

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, wait
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -12,8 +16,9 @@ import numpy as np
 
 from engine.data import DataDir
 from engine.data.store import atomic_path
-from engine.sim import ResultCache, as_source, simulate, simulation_key
-from engine.sim.executors import make_executor
+from engine.sim import ResultCache, SimulationConfig, as_source, simulate, simulation_key
+from engine.sim.executors import OrderExecutor, PoolExecutor, make_executor, warm_up
+from engine.sim.inputs import InputsSource
 from service.study.analysis_tables import analysis_document, analysis_markdown
 from service.study.config import MissingDataError, StudyOptions, StudyOutput, missing_products, study_config
 from service.study.figure_cache import FigureStore, NativeSpectra, write_figures
@@ -71,16 +76,10 @@ def run_study(
         raise MissingDataError(missing)
     cache = cache if cache is not None else ResultCache(data.simulations)
     report = progress or (lambda stage, fraction, message: None)
-    results: dict[str, Any] = {}
-    cached: dict[str, bool] = {}
-    with make_executor(options.scheduler, options.workers) as executor:
-        for star, cfg in configs.items():
-            source = as_source(data if inputs is None else inputs[star])
-            cached[star] = cache.contains(simulation_key(cfg, source))
-            results[star] = simulate(
-                cfg, source, cache=cache, workers=options.workers, executor=executor,
-                progress=lambda stage, f, msg, star=star: report(f"{star} {stage}", f, msg),
-            )
+    sources = {star: as_source(data if inputs is None else inputs[star]) for star in configs}
+    cached = {star: cache.contains(simulation_key(cfg, sources[star])) for star, cfg in configs.items()}
+    with _study_executor(options) as executor:
+        results = _simulate_stars(configs, sources, cache, executor, options.workers, report)
     report("tables", 0.0, "budgets per range")
     budgets = {star: section_budgets(res, snr_photon=options.snr_photon, snr_weights=options.snr_weights)
                for star, res in results.items()}
@@ -111,6 +110,99 @@ def run_study(
     return StudyOutput(out=out, tables=tables, tables_json=tj, tables_md=tm, figures=figs, report=rp,
                        results=results, seconds=time.perf_counter() - t0, cached=cached, analysis=analysis)
 
+
+
+@contextmanager
+def _study_executor(options: StudyOptions) -> Iterator[OrderExecutor]:
+    """The executor of the stars' orders: one process pool for every star on this machine.
+
+    Its workers start (and load the compiled kernels, :func:`engine.sim.executors.warm_up`)
+    before any star's thread does, so no process forks while threads run, and once for the
+    whole study instead of once per star.  A Dask scheduler (``options.scheduler``) is used
+    as it is.
+    """
+    if options.scheduler or options.workers <= 1 or (os.cpu_count() or 1) <= 1:
+        with make_executor(options.scheduler, options.workers) as executor:
+            yield executor
+        return
+    workers = min(options.workers, os.cpu_count() or 1)
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for f in [pool.submit(warm_up) for _ in range(workers)]:
+            f.result()
+        yield PoolExecutor(pool, workers)
+
+
+def _simulate_stars(configs: Mapping[str, SimulationConfig], sources: Mapping[str, InputsSource],
+                    cache: ResultCache, executor: OrderExecutor, workers: int,
+                    report: Progress) -> dict[str, Any]:
+    """Each star's result (cached or simulated), the stars overlapping on the executor.
+
+    A star's thread starts once the star before it runs its orders (or is done): its
+    inputs then load while the workers compute the first star's orders, and its orders
+    queue behind them, so the workers never wait for the next star.  Only a local pool
+    overlaps the stars; a Dask client is driven from one thread, star by star.  The
+    results do not depend on the overlap (each order is the same pure task).
+    """
+    stars = list(configs)
+    lock = threading.Lock()  # one star's progress line at a time
+
+    def prefixed(star: str) -> Progress:
+        def tell(stage: str, f: float, msg: str) -> None:
+            with lock:
+                report(f"{star} {stage}", f, msg)
+        return tell
+
+    if not isinstance(executor, PoolExecutor) or len(stars) < 2:
+        return {star: simulate(configs[star], sources[star], cache=cache, workers=workers, executor=executor,
+                               progress=prefixed(star))
+                for star in stars}
+    started = {star: threading.Event() for star in stars}
+    stop = threading.Event()  # a star failed (or the study was interrupted): the others stop too
+
+    def run(k: int) -> Any:
+        star = stars[k]
+        if k > 0:
+            started[stars[k - 1]].wait()
+        if stop.is_set():
+            raise _Stopped(star)
+        tell = prefixed(star)
+
+        def progress(stage: str, f: float, msg: str) -> None:
+            if stop.is_set():
+                raise _Stopped(star)  # cancels the star's orders not yet started
+            if stage in ("orders", "cache", "assemble"):
+                started[star].set()
+            tell(stage, f, msg)
+
+        try:
+            return simulate(configs[star], sources[star], cache=cache, workers=workers, executor=executor,
+                            progress=progress)
+        except BaseException:
+            stop.set()
+            raise
+        finally:
+            started[star].set()  # done or failed: the next star's thread goes on (or stops)
+
+    with ThreadPoolExecutor(max_workers=len(stars), thread_name_prefix="study-star") as threads:
+        futures = [threads.submit(run, k) for k in range(len(stars))]
+        try:
+            out = {star: f.result() for star, f in zip(stars, futures, strict=True)}
+        except BaseException:  # the first failure, or Ctrl-C here: the other stars stop at their next order
+            stop.set()
+            wait(futures)
+            first = next((f.exception() for f in futures if f.done() and not f.cancelled()
+                          and f.exception() is not None and not isinstance(f.exception(), _Stopped)), None)
+            if first is not None:
+                raise first from None
+            raise
+        return out
+
+
+class _Stopped(RuntimeError):
+    """A star's simulation stopped because another star's failed."""
+
+    def __init__(self, star: str) -> None:
+        super().__init__(f"{star}: stopped, another star of the study failed")
 
 
 def _write_text(path: Path, text: str) -> Path:

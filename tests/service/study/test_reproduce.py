@@ -320,3 +320,56 @@ def test_study_reports_uncertainty_sensitivity_and_periodogram(study) -> None:
                  "periodogram of the NIR arm", "Figure 9 (", "For an observer"):
         assert text in page, text
     assert page.count("For an observer") >= 6  # three paragraphs per star
+
+
+# ----------------------------------------------------------------------------- workers
+
+
+def test_two_workers_overlap_the_stars_and_draw_the_same_study(study, tmp_path: Path) -> None:
+    """``workers=2``: one warm pool for both stars (their orders interleave on it), figures drawn
+    by two forked processes; tables and every figure's PNG are those of the serial study."""
+    out, _, extra = study
+    options = R.StudyOptions(n_nights=24, min_nm=1150.0, max_nm=1250.0, workers=2)
+    events: list[tuple[str, float, str]] = []
+    par = R.run_study(tmp_path / "out", DataDir(tmp_path / "data"), options=options, inputs=extra["inputs"],
+                      progress=lambda s, f, m: events.append((s, f, m)))
+    assert par.cached == {"M2V": False, "G2V": False}
+    assert par.tables == out.tables
+    assert (par.tables_json.read_bytes() == out.tables_json.read_bytes())
+    assert set(par.figures) == set(out.figures)
+    for stem, path in out.figures.items():
+        assert par.figures[stem].read_bytes() == path.read_bytes(), stem
+    stages = [s for s, _, _ in events]
+    # G2V started (its inputs) before M2V's orders were all done: the stars overlapped
+    m2v_done = stages.index("M2V assemble")
+    assert any(s.startswith("G2V ") for s in stages[:m2v_done])
+    assert sum(1 for s, f, _ in events if s == "M2V orders" and f == 1.0) == 1
+
+
+def test_a_failing_star_stops_the_other(study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The second star fails while the first computes: the first stops at its next order and
+    the study raises the second's error (not a 'stopped' one), with no result written."""
+    import service.study.run as study_run
+
+    _, _, extra = study
+    options = R.StudyOptions(n_nights=24, min_nm=1150.0, max_nm=1250.0, workers=2)
+    real = study_run.simulate
+    done: list[int] = []
+
+    def simulate(config: SimulationConfig, source: object, **kw: object) -> object:
+        if config.star == "G2V":
+            raise ValueError("G2V: products unreadable")
+        inner = kw["progress"]
+
+        def progress(stage: str, f: float, msg: str) -> None:
+            if stage == "orders" and f > 0:
+                done.append(1)
+            inner(stage, f, msg)  # type: ignore[operator]
+
+        return real(config, source, **{**kw, "progress": progress})  # type: ignore[arg-type]
+
+    monkeypatch.setattr(study_run, "simulate", simulate)
+    with pytest.raises(ValueError, match="G2V: products unreadable"):
+        R.run_study(tmp_path / "out", DataDir(tmp_path / "data"), options=options, inputs=extra["inputs"])
+    assert len(done) < 10  # M2V's 10 orders did not all run
+    assert not (tmp_path / "out" / "tables.json").exists()
