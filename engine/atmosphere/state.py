@@ -33,7 +33,7 @@ from engine.constants import C_KM_S
 from engine.data.layout import DataDir
 from engine.data.products import ProductError, product_status, resolve_product
 from engine.data.store import read_json
-from engine.data.unpacked import product_arrays
+from engine.data.unpacked import product_arrays, small_pages
 from engine.grid import GridError, LogGrid
 
 __all__ = ["TelluricState", "TransmissionError", "load_telluric_state", "shift_spectrum", "transmission"]
@@ -140,13 +140,15 @@ def load_telluric_state(
         grid = full.sub(lo, hi)
     sl = full.slice_of(grid)
     tau = {}
-    for s in SPECIES:
-        # slice first (only the requested range in float64); clip the FFT round-off of the
-        # synthesis (|tau| < 1e-9 of a chunk's largest optical depth) at zero
-        # (the clip is exact in the stored precision, so clipping before the cast is the same)
-        a = np.maximum(arrays[f"tau_{s}"][sl], 0.0, dtype=arrays[f"tau_{s}"].dtype).astype(dtype, copy=False)
-        a.setflags(write=False)
-        tau[s] = a
+    with small_pages():  # a site's 12 months are read in a row: no huge-page compaction stalls
+        for s in SPECIES:
+            # slice first (only the requested range in float64); clip the FFT round-off of the
+            # synthesis (|tau| < 1e-9 of a chunk's largest optical depth) at zero
+            # (the clip is exact in the stored precision, so clipping before the cast is the same)
+            src = arrays[f"tau_{s}"]
+            a = np.maximum(src[sl], 0.0, dtype=src.dtype).astype(dtype, copy=False)
+            a.setflags(write=False)
+            tau[s] = a
     return TelluricState(site, int(month), grid, MappingProxyType(tau), float(meta["pwv_ref_mm"]), meta)
 
 

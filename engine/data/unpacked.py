@@ -33,7 +33,8 @@ import logging
 import os
 import shutil
 import tempfile
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +43,35 @@ from numpy.typing import NDArray
 
 from engine.data.store import load_arrays, read_json, sha256_file
 
-__all__ = ["FORMAT", "UnpackedError", "orphaned_copies", "product_arrays", "unpacked_dir"]
+__all__ = ["FORMAT", "UnpackedError", "orphaned_copies", "product_arrays", "small_pages", "unpacked_dir"]
 
 log = logging.getLogger("telluric_rv.engine.data")
+
+
+@contextmanager
+def small_pages() -> Iterator[None]:
+    """New numpy arrays without the transparent-huge-page hint while the block runs.
+
+    numpy asks Linux for transparent huge pages (``madvise(MADV_HUGEPAGE)``) for every
+    array of 4 MB or more.  Copying a slice of a memory-mapped product makes hundreds
+    of MB of such arrays in a row (the inputs' 24 telluric site-months over 350-2500 nm:
+    1.1 GB), and once the free huge pages run out, each new one waits on the kernel's
+    direct compaction: loading the inputs took 2-4 s instead of 1.1 s on a 2-core VM
+    (``defrag = madvise``, the common setting), the same page faults costing 10x the
+    system time.  Arrays read by slices, once, gain nothing from huge pages.  A no-op
+    where numpy has no such switch.  The switch is numpy's process-wide setting,
+    restored on exit.
+    """
+    try:
+        from numpy._core.multiarray import _set_madvise_hugepage  # type: ignore[attr-defined]
+    except ImportError:  # pragma: no cover - numpy without the switch
+        yield
+        return
+    previous = _set_madvise_hugepage(False)
+    try:
+        yield
+    finally:
+        _set_madvise_hugepage(previous)
 
 #: version of the folder layout (part of the manifest: another version is rebuilt)
 FORMAT = 1

@@ -155,3 +155,25 @@ def test_orphaned_copies_are_those_no_built_product_needs(tmp_path: Path) -> Non
     assert set(found) == {unpacked_dir(cache, shas["gone"]), old_tmp}
     assert found[unpacked_dir(cache, shas["gone"])] > 100_000 and found[old_tmp] == 100
     assert orphaned_copies(tmp_path / "nowhere", needed, now=time.time(), stale_s=3600.0) == []
+
+
+def test_small_pages_switches_numpys_huge_page_hint_off_and_back() -> None:
+    """Inside the block new arrays carry no huge-page hint; numpy's setting is restored after,
+    also when the block raises."""
+    from numpy._core.multiarray import _set_madvise_hugepage
+
+    from engine.data.unpacked import small_pages
+
+    before = _set_madvise_hugepage(True)
+    try:
+        with small_pages():
+            inside = _set_madvise_hugepage(False)  # reads (and keeps) the setting inside
+            a = np.ones(1 << 20)
+        assert inside is False
+        assert _set_madvise_hugepage(True) is True  # restored
+        with pytest.raises(RuntimeError), small_pages():
+            raise RuntimeError("boom")
+        assert _set_madvise_hugepage(True) is True
+        assert float(a.sum()) == float(1 << 20)
+    finally:
+        _set_madvise_hugepage(before)
