@@ -509,7 +509,9 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
       caller already holds the model at the start, replaces that evaluation too: the
       noise-free observation is the perfect model at the simulated shift (the same
       expression, ``K[S(x - delta_obs) exp(-sum_s a_ns tau_s)]``; the forward model's
-      ``OD_MAX`` cap changes samples below 2.2e-308, whose squares underflow to 0).
+      ``OD_MAX`` cap changes samples below 2.2e-308, whose squares underflow to 0).  When
+      ``start_model`` is ``obs`` itself the residual is 0 by construction: every night
+      ends at its start, without a pass over the spectra.
 
     A step that raised the residual is halved and re-evaluated with the exact gradient.
     ``alpha0`` (nights x species) starts the fitted strengths (default 1).  All nights
@@ -522,6 +524,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
     flux residuals ``obs - model`` at the last evaluation.
     """
     nn = obs.shape[0]
+    if exact_start and start_model is obs:  # the start's model is the observation itself: r = 0
+        return np.array(delta0, dtype=np.float64), np.zeros(obs.shape)  # exactly, every night certified
     fit_idx = np.flatnonzero(fit)
     nf = fit_idx.size
     state = np.asarray(month, dtype=np.int64) - 1
