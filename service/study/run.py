@@ -17,7 +17,7 @@ import numpy as np
 from engine.data import DataDir
 from engine.data.store import atomic_path
 from engine.sim import ResultCache, SimulationConfig, as_source, simulate, simulation_key
-from engine.sim.executors import OrderExecutor, PoolExecutor, make_executor, warm_up
+from engine.sim.executors import OrderExecutor, PoolExecutor, make_executor
 from engine.sim.inputs import InputsSource
 from service.study.analysis_tables import analysis_document, analysis_markdown
 from service.study.config import MissingDataError, StudyOptions, StudyOutput, missing_products, study_config
@@ -116,9 +116,9 @@ def run_study(
 def _study_executor(options: StudyOptions) -> Iterator[OrderExecutor]:
     """The executor of the stars' orders: one process pool for every star on this machine.
 
-    Its workers start (and load the compiled kernels, :func:`engine.sim.executors.warm_up`)
-    before any star's thread does, so no process forks while threads run, and once for the
-    whole study instead of once per star.  A Dask scheduler (``options.scheduler``) is used
+    Its workers start before any star's thread does, so no process forks while threads
+    run, and once for the whole study instead of once per star (each loads the compiled
+    kernels once, at its first order).  A Dask scheduler (``options.scheduler``) is used
     as it is.
     """
     if options.scheduler or options.workers <= 1 or (os.cpu_count() or 1) <= 1:
@@ -127,8 +127,7 @@ def _study_executor(options: StudyOptions) -> Iterator[OrderExecutor]:
         return
     workers = min(options.workers, os.cpu_count() or 1)
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for f in [pool.submit(warm_up) for _ in range(workers)]:
-            f.result()
+        pool.submit(os.getpid).result()  # forks every worker now (a fork pool starts them all at once)
         yield PoolExecutor(pool, workers)
 
 
@@ -137,9 +136,11 @@ def _simulate_stars(configs: Mapping[str, SimulationConfig], sources: Mapping[st
                     report: Progress) -> dict[str, Any]:
     """Each star's result (cached or simulated), the stars overlapping on the executor.
 
-    A star's thread starts once the star before it runs its orders (or is done): its
-    inputs then load while the workers compute the first star's orders, and its orders
-    queue behind them, so the workers never wait for the next star.  Only a local pool
+    A star's thread starts once the star before it has computed 90 % of its orders (or
+    is done): its inputs then load while the workers compute the last orders of the star
+    before (when that star's thread only waits for results), and its orders queue behind
+    them, so the workers do not wait for the next star's inputs, nor idle one by one on
+    the last orders of a star.  Only a local pool
     overlaps the stars; a Dask client is driven from one thread, star by star.  The
     results do not depend on the overlap (each order is the same pure task).
     """
@@ -170,7 +171,7 @@ def _simulate_stars(configs: Mapping[str, SimulationConfig], sources: Mapping[st
         def progress(stage: str, f: float, msg: str) -> None:
             if stop.is_set():
                 raise _Stopped(star)  # cancels the star's orders not yet started
-            if stage in ("orders", "cache", "assemble"):
+            if (stage == "orders" and f >= _NEXT_STAR_AT) or stage in ("cache", "assemble"):
                 started[star].set()
             tell(stage, f, msg)
 
@@ -196,6 +197,10 @@ def _simulate_stars(configs: Mapping[str, SimulationConfig], sources: Mapping[st
                 raise first from None
             raise
         return out
+
+
+#: fraction of a star's orders done when the next star's thread starts (its inputs load)
+_NEXT_STAR_AT = 0.9
 
 
 class _Stopped(RuntimeError):

@@ -347,29 +347,28 @@ def test_two_workers_overlap_the_stars_and_draw_the_same_study(study, tmp_path: 
 
 
 def test_a_failing_star_stops_the_other(study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The second star fails while the first computes: the first stops at its next order and
-    the study raises the second's error (not a 'stopped' one), with no result written."""
+    """The first star fails after its first order: the second star's simulation never starts,
+    and the study raises the first star's error (not a 'stopped' one), with no tables written."""
     import service.study.run as study_run
 
     _, _, extra = study
     options = R.StudyOptions(n_nights=24, min_nm=1150.0, max_nm=1250.0, workers=2)
     real = study_run.simulate
-    done: list[int] = []
+    called: list[str] = []
 
     def simulate(config: SimulationConfig, source: object, **kw: object) -> object:
-        if config.star == "G2V":
-            raise ValueError("G2V: products unreadable")
+        called.append(config.star)
         inner = kw["progress"]
 
         def progress(stage: str, f: float, msg: str) -> None:
-            if stage == "orders" and f > 0:
-                done.append(1)
+            if config.star == "M2V" and stage == "orders" and f > 0:
+                raise ValueError("M2V: disk full")
             inner(stage, f, msg)  # type: ignore[operator]
 
         return real(config, source, **{**kw, "progress": progress})  # type: ignore[arg-type]
 
     monkeypatch.setattr(study_run, "simulate", simulate)
-    with pytest.raises(ValueError, match="G2V: products unreadable"):
+    with pytest.raises(ValueError, match="M2V: disk full"):
         R.run_study(tmp_path / "out", DataDir(tmp_path / "data"), options=options, inputs=extra["inputs"])
-    assert len(done) < 10  # M2V's 10 orders did not all run
+    assert called == ["M2V"]
     assert not (tmp_path / "out" / "tables.json").exists()
