@@ -18,6 +18,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import threading
+import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -541,15 +543,39 @@ def load_inputs(config: SimulationConfig, data: DataDir, *, min_nm: float | None
     # the preset's own product unless another star_source names one (engine.sim.star_sources)
     other = {} if config.star_source == "synthesis" else {"product": star_product_of(config)}
     star = load_star(data, get_star(config.star), min_nm=lo, max_nm=hi, **other)
-    true = _site_templates(data, config.site, lo, hi, config.species)
-    mism = _site_templates(data, config.mismatch_site, lo, hi, config.species)
+    checksums = data_checksums(config, data)
+    true = _shared_site_templates(data, config.site, lo, hi, config.species, checksums)
+    mism = _shared_site_templates(data, config.mismatch_site, lo, hi, config.species, checksums)
     clim = load_pwv_climatology(data, config.site)
     pwv = tuple(_readonly(np.asarray(clim.samples(m), dtype=np.float64)) for m in range(1, 13))
     return SimulationInputs(
         star_grid=star.grid, star_flux=_readonly(star.flux), true=true, mismatch=mism,
-        pwv_samples_mm=pwv, checksums=data_checksums(config, data),
+        pwv_samples_mm=pwv, checksums=checksums,
         description=f"data products in {data.root}",
     )
+
+
+#: Site templates in memory, by what they were read from: data directory, site, range,
+#: species and the sha256 of the site's telluric products.  Weak: an entry lives as long
+#: as some inputs hold it, so the study's second star shares the first star's 1.1 GB
+#: of optical depths (read-only arrays) instead of reading them again, and nothing is
+#: kept once every simulation that read them is gone.
+_SITES: weakref.WeakValueDictionary[tuple[Any, ...], SiteTemplates] = weakref.WeakValueDictionary()
+_SITES_LOCK = threading.Lock()  # one read of a site at a time: concurrent loads of one key read it once
+
+
+def _shared_site_templates(data: DataDir, site: str, lo: float, hi: float, species: Sequence[str],
+                           checksums: Mapping[str, str]) -> SiteTemplates:
+    """:func:`_site_templates`, shared with every other load of the same products and range."""
+    prefix = f"tellurics/{site}/"
+    shas = tuple(sorted((k, v) for k, v in checksums.items() if k.startswith(prefix)))
+    key = (str(data.root.resolve()), site, lo, hi, tuple(species), shas)
+    with _SITES_LOCK:
+        hit = _SITES.get(key)
+        if hit is None:
+            hit = _site_templates(data, site, lo, hi, species)
+            _SITES[key] = hit
+        return hit
 
 
 # --------------------------------------------------------------------------- sources

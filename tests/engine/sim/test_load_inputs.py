@@ -40,7 +40,8 @@ class _Climate:
         return np.array([1.0, 2.0, 3.0]) * (1 + month / 12)
 
 
-def test_load_inputs_follows_the_contracts(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def _stand_ins(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, int, float, float]]:
+    """The other engines replaced by analytic stand-ins; returns the telluric reads."""
     calls: list[tuple[str, int, float, float]] = []
 
     def load_telluric_state(data: DataDir, site: str, month: int, *, min_nm: float, max_nm: float,
@@ -61,6 +62,11 @@ def test_load_inputs_follows_the_contracts(monkeypatch: pytest.MonkeyPatch, tmp_
     monkeypatch.setattr(engine.atmosphere, "load_telluric_state", load_telluric_state)
     monkeypatch.setattr(engine.atmosphere, "load_pwv_climatology", lambda data, site: _Climate())
     monkeypatch.setattr(engine.stars, "load_star", load_star, raising=False)
+    return calls
+
+
+def test_load_inputs_follows_the_contracts(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    calls = _stand_ins(monkeypatch)
     cfg = SimulationConfig(min_nm=1002.0, max_nm=1008.0, n_orders=1, n_nights=20,
                            species=("h2o", "o2"))
     inputs = load_inputs(cfg, DataDir(tmp_path))
@@ -74,3 +80,30 @@ def test_load_inputs_follows_the_contracts(monkeypatch: pytest.MonkeyPatch, tmp_
     res = run_simulation(cfg, inputs)
     assert np.max(np.abs(res.rv_m_s["forward_model"])) < 1e-3
     assert res.rms_m_s("ccf_no_correction")[0] > 10 * res.rms_m_s("ccf_division")[0]
+
+
+def test_site_templates_are_shared_while_some_inputs_hold_them(monkeypatch: pytest.MonkeyPatch,
+                                                               tmp_path: Path) -> None:
+    """A second load of the same products and range (the study's other star) shares the site
+    templates instead of reading them again; another range, other product checksums, or a
+    load after every holder is gone reads them anew."""
+    import gc
+
+    import engine.sim.inputs as I
+
+    calls = _stand_ins(monkeypatch)
+    data = DataDir(tmp_path)
+    cfg = SimulationConfig(min_nm=1002.0, max_nm=1008.0, n_orders=1, n_nights=20, species=("h2o", "o2"))
+    first = load_inputs(cfg, data)
+    second = load_inputs(cfg.replace(star="G2V"), data)
+    assert len(calls) == 24  # read once
+    assert second.true is first.true and second.mismatch is first.mismatch
+    narrower = load_inputs(cfg, data, min_nm=1003.0, max_nm=1007.0)
+    assert len(calls) == 48 and narrower.true is not first.true
+    monkeypatch.setattr(I, "data_checksums", lambda config, data: {"tellurics/kitt_peak/01": "rebuilt"})
+    rebuilt = load_inputs(cfg, data)
+    assert rebuilt.true is not first.true  # a rebuilt kitt_peak product: read again
+    assert rebuilt.mismatch is first.mismatch and len(calls) == 60  # maunakea's products unchanged: shared
+    del first, second, narrower, rebuilt
+    gc.collect()
+    assert len(I._SITES) == 0  # nothing kept once no inputs hold the templates
