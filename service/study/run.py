@@ -136,11 +136,11 @@ def _simulate_stars(configs: Mapping[str, SimulationConfig], sources: Mapping[st
                     report: Progress) -> dict[str, Any]:
     """Each star's result (cached or simulated), the stars overlapping on the executor.
 
-    A star's thread starts once the star before it has computed 90 % of its orders (or
-    is done): its inputs then load while the workers compute the last orders of the star
-    before (when that star's thread only waits for results), and its orders queue behind
-    them, so the workers do not wait for the next star's inputs, nor idle one by one on
-    the last orders of a star.  Only a local pool
+    A star's thread starts once the star before it runs its orders (or is done): its
+    inputs then share that star's site templates (the same telluric products and range,
+    :func:`engine.sim.inputs.load_inputs`), so only its stellar spectrum is read, and its
+    orders queue behind the first star's, so the workers neither wait for the next
+    star's inputs nor idle one by one on the last orders of a star.  Only a local pool
     overlaps the stars; a Dask client is driven from one thread, star by star.  The
     results do not depend on the overlap (each order is the same pure task).
     """
@@ -171,7 +171,7 @@ def _simulate_stars(configs: Mapping[str, SimulationConfig], sources: Mapping[st
         def progress(stage: str, f: float, msg: str) -> None:
             if stop.is_set():
                 raise _Stopped(star)  # cancels the star's orders not yet started
-            if (stage == "orders" and f >= _NEXT_STAR_AT) or stage in ("cache", "assemble"):
+            if stage in ("orders", "cache", "assemble"):
                 started[star].set()
             tell(stage, f, msg)
 
@@ -197,10 +197,6 @@ def _simulate_stars(configs: Mapping[str, SimulationConfig], sources: Mapping[st
                 raise first from None
             raise
         return out
-
-
-#: fraction of a star's orders done when the next star's thread starts (its inputs load)
-_NEXT_STAR_AT = 0.9
 
 
 class _Stopped(RuntimeError):

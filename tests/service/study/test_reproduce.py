@@ -347,28 +347,30 @@ def test_two_workers_overlap_the_stars_and_draw_the_same_study(study, tmp_path: 
 
 
 def test_a_failing_star_stops_the_other(study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The first star fails after its first order: the second star's simulation never starts,
-    and the study raises the first star's error (not a 'stopped' one), with no tables written."""
+    """The first star fails at its first order: the second star (started meanwhile) stops at
+    its next progress report instead of computing its orders, and the study raises the first
+    star's error (not a 'stopped' one), with no tables written."""
     import service.study.run as study_run
 
     _, _, extra = study
     options = R.StudyOptions(n_nights=24, min_nm=1150.0, max_nm=1250.0, workers=2)
     real = study_run.simulate
-    called: list[str] = []
+    g2v_orders: list[float] = []
 
     def simulate(config: SimulationConfig, source: object, **kw: object) -> object:
-        called.append(config.star)
         inner = kw["progress"]
 
         def progress(stage: str, f: float, msg: str) -> None:
             if config.star == "M2V" and stage == "orders" and f > 0:
                 raise ValueError("M2V: disk full")
             inner(stage, f, msg)  # type: ignore[operator]
+            if config.star == "G2V" and stage == "orders":
+                g2v_orders.append(f)
 
         return real(config, source, **{**kw, "progress": progress})  # type: ignore[arg-type]
 
     monkeypatch.setattr(study_run, "simulate", simulate)
     with pytest.raises(ValueError, match="M2V: disk full"):
         R.run_study(tmp_path / "out", DataDir(tmp_path / "data"), options=options, inputs=extra["inputs"])
-    assert called == ["M2V"]
+    assert 1.0 not in g2v_orders  # G2V did not run to its end
     assert not (tmp_path / "out" / "tables.json").exists()
