@@ -12,7 +12,7 @@ pool per star, star after star; figures drawn one by one), in the same invocatio
 from its own cold cache, so the two figures are comparable on a machine whose speed
 drifts.
 
-    .venv/bin/python bench/bench_study.py [--workers 2] [--serial] [--data DIR]
+    .venv/bin/python bench/bench_study.py [--workers 2] [--serial] [--data DIR] [--out DIR]
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def _as_before() -> Iterator[None]:
         sr._study_executor, fc._render_all = saved  # type: ignore[assignment]
 
 
-def _run(data: Path, workers: int, label: str) -> float:
+def _run(data: Path, workers: int, label: str, keep: Path | None = None) -> float:
     from service.study import StudyOptions, run_study
 
     stages: dict[str, list[float]] = {}
@@ -85,7 +85,8 @@ def _run(data: Path, workers: int, label: str) -> float:
     with tempfile.TemporaryDirectory(prefix="bench-study-") as tmp:
         scratch = _scratch(data, Path(tmp) / "data")
         c0 = _cpu_s()
-        out = run_study(Path(tmp) / "out", scratch, options=StudyOptions(workers=workers), progress=progress)
+        out = run_study(keep or Path(tmp) / "out", scratch, options=StudyOptions(workers=workers),
+                        progress=progress)
         wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
     print(f"{label}: {wall:.1f} s wall, {cpu:.1f} CPU-s in all processes ({workers} workers); "
           f"goal {GOAL_S:.0f} s: {'met' if wall <= GOAL_S else 'not met'}; "
@@ -100,6 +101,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--data", type=Path, default=Path.home() / ".cache" / "telluric-rv")
     ap.add_argument("--serial", action="store_true", help="also the study as before (stars one by one)")
+    ap.add_argument("--out", type=Path, help="keep the (last) study's tables, figures and report here")
     args = ap.parse_args()
     if not (args.data / "products").is_dir():
         print(f"no data products in {args.data}: run `make setup` first", file=sys.stderr)
@@ -108,7 +110,8 @@ def main() -> int:
     if args.serial:
         with _as_before():
             before = _run(args.data, args.workers, "before (a pool per star, serial figures)")
-    after = _run(args.data, args.workers, "now (stars overlapped on one warm pool, figures in parallel)")
+    after = _run(args.data, args.workers, "now (stars overlapped on one warm pool, figures in parallel)",
+                 args.out)
     if before is not None:
         print(f"speed-up x{before / after:.2f}")
     return 0
