@@ -245,11 +245,8 @@ _DRAWS: list[Callable[[], Any]] = []
 
 
 def _render(k: int, dpi: int) -> bytes | str:
-    """PNG of figure ``k`` of :data:`_DRAWS`, or the :class:`FigureError` text if it cannot be drawn."""
-    try:
-        return F.figure_png(_DRAWS[k](), dpi=dpi)
-    except F.FigureError as exc:
-        return str(exc)
+    """Figure ``k`` of :data:`_DRAWS` (in a forked process): :func:`_render_with`."""
+    return _render_with(_DRAWS, k, dpi)
 
 
 def _render_all(draws: Sequence[Callable[[], Any]], dpi: int, workers: int,
@@ -284,6 +281,7 @@ def _safe_to_fork() -> bool:
 
 
 def _render_with(draws: Sequence[Callable[[], Any]], k: int, dpi: int) -> bytes | str:
+    """PNG of figure ``k``, or the :class:`FigureError` text if it cannot be drawn."""
     try:
         return F.figure_png(draws[k](), dpi=dpi)
     except F.FigureError as exc:
