@@ -475,8 +475,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
                    tol_delta: float, stats: _FMStats, chord_first: bool = False,
                    alpha0: FloatArray | None = None, batch: int = 8,
                    clock: _Clock | None = None, stage: str = "fm",
-                   exact_start: bool = False,
-                   start_model: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+                   exact_start: bool = False, obs_is_start_model: bool = False
+                   ) -> tuple[FloatArray, FloatArray]:
     """Least-squares fit of (delta, alpha_fit) for every night of an order.
 
     The result is each night's least-squares optimum, the root of the exact gradient
@@ -505,13 +505,12 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
       comes first, and a night whose residual there is rounding noise
       (``|r|^2 <= 1e-24 |obs|^2``) stops at its start: ``|r|^2 >= 0`` everywhere, so no
       other point fits better.  This certificate replaces the first Jacobian (``2 +
-      n_fit`` rows) of every such night.  ``start_model`` (nights x pixels), when the
-      caller already holds the model at the start, replaces that evaluation too: the
-      noise-free observation is the perfect model at the simulated shift (the same
-      expression, ``K[S(x - delta_obs) exp(-sum_s a_ns tau_s)]``; the forward model's
-      ``OD_MAX`` cap changes samples below 2.2e-308, whose squares underflow to 0).  When
-      ``start_model`` is ``obs`` itself the residual is 0 by construction: every night
-      ends at its start, without a pass over the spectra.
+      n_fit`` rows) of every such night.  ``obs_is_start_model`` (the noise-free
+      observation, which is the perfect model at the simulated shift: the same expression
+      ``K[S(x - delta_obs) exp(-sum_s a_ns tau_s)]``; the forward model's ``OD_MAX`` cap
+      changes samples below 2.2e-308, whose squares underflow to 0) makes that evaluation
+      unnecessary: the residual is 0 by construction, every night ends at its start,
+      without a pass over the spectra.
 
     A step that raised the residual is halved and re-evaluated with the exact gradient.
     ``alpha0`` (nights x species) starts the fitted strengths (default 1).  All nights
@@ -524,8 +523,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
     flux residuals ``obs - model`` at the last evaluation.
     """
     nn = obs.shape[0]
-    if exact_start and start_model is obs:  # the start's model is the observation itself: r = 0
-        return np.array(delta0, dtype=np.float64), np.zeros(obs.shape)  # exactly, every night certified
+    if exact_start and obs_is_start_model:  # r = 0 exactly at the start: every night certified
+        return np.array(delta0, dtype=np.float64), np.zeros(obs.shape)
     fit_idx = np.flatnonzero(fit)
     nf = fit_idx.size
     state = np.asarray(month, dtype=np.int64) - 1
@@ -548,12 +547,8 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
                     keep_jac=chord_first)
     normal, cost_all, grad = ev.normal, ev.cost, ev.grad
     if exact_start:  # the start certified as the optimum where its residual is rounding noise
-        if start_model is not None:
-            np.subtract(obs, start_model, out=ev.resid)
-            cost_all[:] = np.einsum("ij,ij->i", ev.resid, ev.resid)
-        else:
-            with np.errstate(over="ignore", invalid="ignore"):
-                ev.evaluate(np.arange(nn), False)
+        with np.errstate(over="ignore", invalid="ignore"):
+            ev.evaluate(np.arange(nn), False)
         active &= ~(cost_all <= exact_fit)
 
     for it in range(max_iter + 1):
@@ -822,7 +817,7 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
             stats[name], chord_first=not mism, alpha0=alpha0, clock=clock, stage=f"fm:{name}",
             exact_start=not mism and noiseless_truth,
             # the noise-free observation is the perfect model at its start (the simulated shift)
-            start_model=obs_all if not mism and noiseless_truth else None)
+            obs_is_start_model=not mism and noiseless_truth)
         deltas[name][:] = d_fm
         binned_sumsq(resid, bins_all, chunk, resid_sumsq[name])
 

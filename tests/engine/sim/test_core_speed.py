@@ -149,9 +149,9 @@ def test_depth_bins_equal_digitize() -> None:
 
 
 def test_noiseless_observation_certifies_the_perfect_model(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The noise-free observation is the perfect model at the truth: taking its residual from
-    the observation (no model evaluation) gives the same shifts and residuals, bit for bit,
-    as evaluating the model there; the saturated lines also meet the ``OD_MAX`` cap."""
+    """The noise-free observation is the perfect model at the truth: certifying the start
+    without a model evaluation gives the same shifts and residuals, bit for bit, as
+    evaluating the model there; the saturated lines also meet the ``OD_MAX`` cap."""
     from engine.sim import core
 
     lines = {"h2o": ([1002.0, 1006.0, 1010.0, 1012.0], [2000.0, 0.8, 5.0, 0.2]), "o2": ([1003.0], [0.004])}
@@ -160,8 +160,8 @@ def test_noiseless_observation_certifies_the_perfect_model(monkeypatch: pytest.M
     seen: list[bool] = []
     fit = core._forward_model
 
-    def evaluated(*args: object, start_model: object = None, **kw: object) -> object:
-        seen.append(start_model is not None)
+    def evaluated(*args: object, obs_is_start_model: bool = False, **kw: object) -> object:
+        seen.append(obs_is_start_model)
         return fit(*args, **kw)  # type: ignore[arg-type]
 
     given = run_order(task)
