@@ -5,7 +5,7 @@ product copies are links to a real data directory (``--data``, default the user'
 and whose result cache (``cache/simulations``) is empty: every order of both stars is
 computed, as on a fresh design.  Asserts nothing; prints the wall time of each stage
 (inputs, each star's orders, tables, figures, report), the CPU seconds of all processes
-and the goal (60 s on 2 cores).
+(in all, and per order until the orders end) and the goal (60 s on 2 cores).
 
 ``--serial`` runs first the study as it ran before the stars overlapped (one process
 pool per star, star after star; figures drawn one by one), in the same invocation, each
@@ -75,12 +75,15 @@ def _run(data: Path, workers: int, label: str, keep: Path | None = None) -> floa
     from service.study import StudyOptions, run_study
 
     stages: dict[str, list[float]] = {}
+    orders_cpu: list[float] = []
     t0 = time.perf_counter()
 
     def progress(stage: str, fraction: float, message: str) -> None:
         t = time.perf_counter() - t0
         span = stages.setdefault(stage, [t, t])
         span[1] = t
+        if stage == "tables" and not orders_cpu:  # the order workers are reaped by now
+            orders_cpu.append(_cpu_s() - c0)
 
     with tempfile.TemporaryDirectory(prefix="bench-study-") as tmp:
         scratch = _scratch(data, Path(tmp) / "data")
@@ -91,6 +94,10 @@ def _run(data: Path, workers: int, label: str, keep: Path | None = None) -> floa
     print(f"{label}: {wall:.1f} s wall, {cpu:.1f} CPU-s in all processes ({workers} workers); "
           f"goal {GOAL_S:.0f} s: {'met' if wall <= GOAL_S else 'not met'}; "
           f"computed: {', '.join(s for s, c in out.cached.items() if not c) or 'nothing'}")
+    n = sum(len(res.order_center_nm) for star, res in out.results.items() if not out.cached[star])
+    if orders_cpu and n:
+        print(f"  until the orders end: {orders_cpu[0]:.1f} CPU-s in all processes, "
+              f"{orders_cpu[0] / n:.3f} per order ({n} orders; inputs, tasks and cache writes included)")
     for stage, (a, b) in stages.items():
         print(f"  {stage:18s} {a:6.1f} -> {b:6.1f} s")
     return wall
