@@ -326,8 +326,9 @@ def test_study_reports_uncertainty_sensitivity_and_periodogram(study) -> None:
 
 
 def test_two_workers_overlap_the_stars_and_draw_the_same_study(study, tmp_path: Path) -> None:
-    """``workers=2``: one warm pool for both stars (their orders interleave on it), figures drawn
-    by two forked processes; tables and every figure's PNG are those of the serial study."""
+    """``workers=2``: one pool for both stars (the second starts once the first runs its
+    orders), figures drawn by two forked processes; tables and every figure's PNG are those
+    of the serial study."""
     out, _, extra = study
     options = R.StudyOptions(n_nights=24, min_nm=1150.0, max_nm=1250.0, workers=2)
     events: list[tuple[str, float, str]] = []
@@ -340,10 +341,12 @@ def test_two_workers_overlap_the_stars_and_draw_the_same_study(study, tmp_path: 
     for stem, path in out.figures.items():
         assert par.figures[stem].read_bytes() == path.read_bytes(), stem
     stages = [s for s, _, _ in events]
-    # G2V started (its inputs) before M2V's orders were all done: the stars overlapped
-    m2v_done = stages.index("M2V assemble")
-    assert any(s.startswith("G2V ") for s in stages[:m2v_done])
+    # G2V waits for M2V to run its orders, then starts (whether it overlaps M2V's last orders
+    # depends on the machine's timing: bench/bench_study.py measures it)
+    first_g2v = next(k for k, s in enumerate(stages) if s.startswith("G2V "))
+    assert stages.index("M2V orders") < first_g2v
     assert sum(1 for s, f, _ in events if s == "M2V orders" and f == 1.0) == 1
+    assert sum(1 for s, f, _ in events if s == "G2V orders" and f == 1.0) == 1
 
 
 def test_a_failing_star_stops_the_other(study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
