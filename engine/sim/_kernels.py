@@ -32,7 +32,6 @@ __all__ = [
     "blocked_matmul",
     "ccf_peaks",
     "depth_bins",
-    "gather_matvec",
     "gauss_newton_pieces",
     "optical_depth",
     "pack_blocks",
@@ -349,31 +348,6 @@ def residuals(model: NDArray[np.float64], obs: NDArray[np.float64], rows: NDArra
     """
     out = np.empty((rows.size, obs.shape[1]))
     _residuals(model, obs, np.ascontiguousarray(rows, dtype=np.int64), resid, cost, out)
-    return out
-
-
-@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})  # a dot product: vectorised sum
-def _gather_matvec(a, rows, x, out):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
-    nc, n = a.shape[1], a.shape[2]
-    for k in range(rows.size):
-        ak = a[rows[k]]
-        xk = x[k]
-        for c in range(nc):
-            acc = 0.0
-            row = ak[c]
-            for i in range(n):
-                acc += row[i] * xk[i]
-            out[k, c] = acc
-
-
-def gather_matvec(a: NDArray[np.float64], rows: NDArray[np.int64],
-                  x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``out[k] = a[rows[k]] @ x[k]`` without gathering ``a[rows]`` (``J r`` of chosen nights).
-
-    ``a`` has shape (nights, m, n), ``x`` (len(rows), n); returns (len(rows), m).
-    """
-    out = np.empty((rows.size, a.shape[1]))
-    _gather_matvec(a, np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(x), out)
     return out
 
 
