@@ -265,7 +265,6 @@ class BandedLSF:
         self.n_pix = geom.n_pix
         self.n_native = geom.seg_n
         self._lo, self._w = lo, w
-        self._adjoint_blocks: list[tuple[int, int, int, int, FloatArray]] | None = None
         # block b: pixels b0:b1 and the native columns c0:c1 they reach; weight w[j, k] at
         # row lo[j] + k - c0 and column j - b0 of its dense matrix, all in one assignment
         b0 = np.arange(0, geom.n_pix, block)
@@ -301,8 +300,7 @@ class BandedLSF:
         native columns and the pixels that reach them, one GEMM each, no accumulation.
         """
         if self._adjoint_packed is None:
-            self._adjoint_blocks = self._build_adjoint(32)
-            self._adjoint_packed = pack_blocks(self._adjoint_blocks)
+            self._adjoint_packed = pack_blocks(self._build_adjoint(32))
         y2 = np.atleast_2d(y)
         out = np.zeros((y2.shape[0], self.n_native))
         blocked_matmul(y2, out, *self._adjoint_packed)
