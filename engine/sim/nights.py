@@ -81,7 +81,8 @@ def bc_sine(day: NDArray[Any], amplitude_km_s: float) -> FloatArray:
 def month_of_day(day: NDArray[Any]) -> NDArray[np.int64]:
     """Calendar month (1-12) of day ``d`` counted from 1 January of a non-leap year."""
     dates = np.datetime64("2023-01-01") + np.asarray(day, dtype="timedelta64[D]")
-    return (dates.astype("datetime64[M]").astype(np.int64) % 12 + 1).astype(np.int64)
+    months: NDArray[np.int64] = (dates.astype("datetime64[M]").astype(np.int64) % 12 + 1).astype(np.int64)
+    return months
 
 
 def _airmass_transit_spread(config: SimulationConfig, latitude_deg: float, n: int
