@@ -335,7 +335,7 @@ class BudgetResponse(StrictModel):
             "examples": [
                 {
                     "simulation_id": "3c9f0a6d2b1e4f5a6b7c8d9e",
-                    "provenance": {"engine_version": "0.2.3", "data": {"stars/M2V": "9f2c..."}},
+                    "provenance": {"engine_version": "0.2.4", "data": {"stars/M2V": "9f2c..."}},
                     "ranges": [
                         {
                             "name": "J",

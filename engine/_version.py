@@ -8,4 +8,7 @@
 #: 0.2.3: the LSF operator's GEMMs from compiled code, the CCF peak search compiled, the
 #: perfect model's noiseless start certified by one model evaluation: the same results
 #: to rounding (<= 1e-9 m/s against 0.2.2; each fit within 1.4e-7 m/s of the optimum).
-__version__ = "0.2.3"
+#: 0.2.4: the mismatched fit in two waves (pilot nights per state pair first, the other
+#: nights started from the strengths their optima predict) and the CCF correlations per
+#: 8 nights: the same optima to the fits' tolerance (<= 1e-7 m/s), the CCFs to rounding.
+__version__ = "0.2.4"

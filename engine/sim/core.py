@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -82,6 +82,9 @@ _FULL, _CHORD, _QUASI = 0, 1, 2  # forward-model step kinds (see _forward_model)
 _MAX_STEP = 2.0  # samples: largest velocity step of one Gauss-Newton iteration (0.6 km/s)
 _MODEL_BATCH = 32  # nights per batch of model-only and gradient evaluations (Jacobians: ``batch``)
 _MIN_FIT_DEPTH = 1e-6  # with fit_microtellurics: species deeper than this are fitted
+#: nights per CCF correlation product: a night reads ~34 shifts, a chunk of 32 nights ~90
+_CORR_NIGHTS = 8
+_PILOT_MIN_GROUP = 8  # nights: a mismatched fit's state pair with fewer is fitted in one wave
 #: The forward model's transmission stops at the smallest normal double, ``exp(-OD_MAX)``
 #: = 2.2e-308: deeper samples carry no light against fluxes of 1e-3 to 1 (the fits move
 #: by < 1e-10 m/s), and numpy's SIMD ``exp`` takes a ~100x slower path for results below
@@ -475,7 +478,9 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
                    tol_delta: float, stats: _FMStats, chord_first: bool = False,
                    alpha0: FloatArray | None = None, batch: int = 8,
                    clock: _Clock | None = None, stage: str = "fm",
-                   exact_start: bool = False, obs_is_start_model: bool = False
+                   exact_start: bool = False, obs_is_start_model: bool = False,
+                   first: NDArray[np.bool_] | None = None,
+                   predict: Callable[[FloatArray, NDArray[np.bool_]], FloatArray] | None = None
                    ) -> tuple[FloatArray, FloatArray]:
     """Least-squares fit of (delta, alpha_fit) for every night of an order.
 
@@ -519,19 +524,27 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
     took chord steps to the end and stopped at ``J_frozen^T r = 0``: up to ~1 m/s from
     the optimum on nights of saturated orders with mismatched templates, docs/method.md.)
 
-    Returns the fitted shifts (NaN where the fit left the search window) and the
-    flux residuals ``obs - model`` at the last evaluation.
+    ``first`` (nights) fits those nights first (a first wave); then ``predict(theta,
+    ok)``, given every night's parameters ``theta = (delta, alpha_fit)`` (the first
+    wave's fitted, the others' starts) and the nights that have not left the window,
+    returns the fitted strengths (nights x n_fit) the other nights start from
+    (:func:`_forward_model_in_waves`).
+
+    Returns the fitted shifts (NaN where the fit left the search window) and the flux
+    residuals ``obs - model`` at the last evaluation.
     """
     nn = obs.shape[0]
-    if exact_start and obs_is_start_model:  # r = 0 exactly at the start: every night certified
-        return np.array(delta0, dtype=np.float64), np.zeros(obs.shape)
     fit_idx = np.flatnonzero(fit)
     nf = fit_idx.size
-    state = np.asarray(month, dtype=np.int64) - 1
     theta = np.zeros((nn, 1 + nf))
     theta[:, 0] = delta0
     theta[:, 1:] = 1.0 if alpha0 is None else alpha0[:, fit_idx]
-    active = np.ones(nn, dtype=bool)
+    if exact_start and obs_is_start_model:  # r = 0 exactly at the start: every night certified
+        return np.array(delta0, dtype=np.float64), np.zeros(obs.shape)
+    state = np.asarray(month, dtype=np.int64) - 1
+    waves = [np.arange(nn)] if first is None else [np.flatnonzero(first), np.flatnonzero(~first)]
+    active = np.zeros(nn, dtype=bool)
+    active[waves[0]] = True
     bad = np.zeros(nn, dtype=bool)
     prev_cost = np.full(nn, np.inf)
     prev_step = np.zeros((nn, 1 + nf))
@@ -551,75 +564,196 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
             ev.evaluate(np.arange(nn), False)
         active &= ~(cost_all <= exact_fit)
 
-    for it in range(max_iter + 1):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
-            break
-        stats.iterations = max(stats.iterations, it)
-        if it == max_iter:
+    for wave, nights in enumerate(waves):
+        if wave:  # the next wave starts where the first one's optima predict
+            if predict is not None and nights.size:
+                theta[nights, 1:] = predict(theta, ~bad)[nights]
+            active[nights] = True
+        for it in range(max_iter + 1):
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            stats.iterations = max(stats.iterations, it)
+            if it == max_iter:
+                with np.errstate(over="ignore", invalid="ignore"):
+                    ev.evaluate(idx, False)
+                stats.unconverged += idx.size
+                # a last step that overflowed: back to the last accepted point (finite cost)
+                lost = idx[~np.isfinite(cost_all[idx])]
+                if lost.size:
+                    theta[lost] -= prev_step[lost]
+                    ev.evaluate(lost, False)
+                break
+            m = mode[idx]
+            # a far step (a negative strength in a saturated band) may overflow exp: its cost is
+            # then not finite, and the step is rejected below like any that raised the residual
             with np.errstate(over="ignore", invalid="ignore"):
-                ev.evaluate(idx, False)
-            stats.unconverged += idx.size
-            # a last step that overflowed: back to the last accepted point (finite cost)
-            lost = idx[~np.isfinite(cost_all[idx])]
-            if lost.size:
-                theta[lost] -= prev_step[lost]
-                ev.evaluate(lost, False)
-            break
-        m = mode[idx]
-        # a far step (a negative strength in a saturated band) may overflow exp: its cost is
-        # then not finite, and the step is rejected below like any that raised the residual
-        with np.errstate(over="ignore", invalid="ignore"):
-            ev.evaluate(idx[m == _CHORD], False)
-            ev.gradient(idx[m == _QUASI])
-            ev.evaluate(idx[m == _FULL], True)
-        cost = cost_all[idx]
-        # backtracking: a step that raised the residual is halved and re-evaluated with the
-        # exact gradient (the matrix and the last accepted gradient stay: the halved step
-        # and the gradients at its two ends are still a secant pair)
-        worse = ~(cost <= prev_cost[idx] * (1.0 + 1e-12) + 1e-300)  # NaN is worse too
-        if np.any(worse):
-            w_idx = idx[worse]
-            prev_step[w_idx] *= 0.5
-            theta[w_idx] -= prev_step[w_idx]
-            mode[w_idx] = _QUASI  # a chord step is no descent direction for sure: the exact gradient is
-        keep = ~worse
-        k_idx, km = idx[keep], m[keep]
-        full = km == _FULL
-        hess[k_idx[full]] = normal[k_idx[full]]
-        upd = k_idx[(km == _QUASI) & exact_grad[k_idx]]
-        if upd.size:
-            hess[upd] = _bfgs(hess[upd], prev_step[upd], prev_grad[upd] - grad[upd])
-        step = _solve_scaled(hess[k_idx], grad[k_idx])
-        step[:, 0] = np.clip(step[:, 0], -_MAX_STEP, _MAX_STEP)
-        # step sizes in samples: an alpha step counts as the shift that changes the model as much
-        diag = np.einsum("npp->np", hess[k_idx])
-        to_samples = np.sqrt(diag[:, 1:] / np.where(diag[:, :1] > 0.0, diag[:, :1], 1.0))
-        size = np.maximum(np.abs(step[:, 0]), np.max(np.abs(step[:, 1:]) * to_samples, axis=1, initial=0.0))
-        prev_size = np.maximum(np.abs(prev_step[k_idx, 0]),
-                               np.max(np.abs(prev_step[k_idx, 1:]) * to_samples, axis=1, initial=0.0))
-        prev_grad[k_idx] = grad[k_idx]
-        exact_grad[k_idx] = km != _CHORD
-        theta[k_idx] += step
-        prev_step[k_idx] = step
-        prev_cost[k_idx] = cost[keep]
-        ok = shifter.valid(theta[k_idx, 0])
-        if not np.all(ok):
-            bad[k_idx[~ok]] = True
-            active[k_idx[~ok]] = False
-            theta[k_idx[~ok], 0] = delta0[k_idx[~ok]]
-        small = size < tol_delta
-        chord = km == _CHORD
-        # done: a small step with the exact gradient, or a converged chord on a perfect fit
-        done = small & (~chord | (cost[keep] <= exact_fit[k_idx]))
-        active[k_idx[done]] = False
-        # a chord's fixed point that is not the optimum, or a chord converging slowly (a residual
-        # that does not vanish): quasi-Newton steps from here
-        mode[k_idx[chord & ~done & (small | (size > _CHORD_RATE * prev_size))]] = _QUASI
-        settle = full & ~done & (np.abs(step[:, 0]) < _CHORD_DELTA)
-        mode[k_idx[settle]] = _CHORD if chord_first else _QUASI
+                ev.evaluate(idx[m == _CHORD], False)
+                ev.gradient(idx[m == _QUASI])
+                ev.evaluate(idx[m == _FULL], True)
+            cost = cost_all[idx]
+            # backtracking: a step that raised the residual is halved and re-evaluated with the
+            # exact gradient (the matrix and the last accepted gradient stay: the halved step
+            # and the gradients at its two ends are still a secant pair)
+            worse = ~(cost <= prev_cost[idx] * (1.0 + 1e-12) + 1e-300)  # NaN is worse too
+            if np.any(worse):
+                w_idx = idx[worse]
+                prev_step[w_idx] *= 0.5
+                theta[w_idx] -= prev_step[w_idx]
+                mode[w_idx] = _QUASI  # a chord step is no descent direction for sure: the exact gradient is
+            keep = ~worse
+            k_idx, km = idx[keep], m[keep]
+            full = km == _FULL
+            hess[k_idx[full]] = normal[k_idx[full]]
+            upd = k_idx[(km == _QUASI) & exact_grad[k_idx]]
+            if upd.size:
+                hess[upd] = _bfgs(hess[upd], prev_step[upd], prev_grad[upd] - grad[upd])
+            step = _solve_scaled(hess[k_idx], grad[k_idx])
+            step[:, 0] = np.clip(step[:, 0], -_MAX_STEP, _MAX_STEP)
+            # step sizes in samples: an alpha step counts as the shift that changes the model as much
+            diag = np.einsum("npp->np", hess[k_idx])
+            to_samples = np.sqrt(diag[:, 1:] / np.where(diag[:, :1] > 0.0, diag[:, :1], 1.0))
+            size = np.maximum(np.abs(step[:, 0]),
+                              np.max(np.abs(step[:, 1:]) * to_samples, axis=1, initial=0.0))
+            prev_size = np.maximum(np.abs(prev_step[k_idx, 0]),
+                                   np.max(np.abs(prev_step[k_idx, 1:]) * to_samples, axis=1, initial=0.0))
+            prev_grad[k_idx] = grad[k_idx]
+            exact_grad[k_idx] = km != _CHORD
+            theta[k_idx] += step
+            prev_step[k_idx] = step
+            prev_cost[k_idx] = cost[keep]
+            ok = shifter.valid(theta[k_idx, 0])
+            if not np.all(ok):
+                bad[k_idx[~ok]] = True
+                active[k_idx[~ok]] = False
+                theta[k_idx[~ok], 0] = delta0[k_idx[~ok]]
+            small = size < tol_delta
+            chord = km == _CHORD
+            # done: a small step with the exact gradient, or a converged chord on a perfect fit
+            done = small & (~chord | (cost[keep] <= exact_fit[k_idx]))
+            active[k_idx[done]] = False
+            # a chord's fixed point that is not the optimum, or a chord converging slowly (a residual
+            # that does not vanish): quasi-Newton steps from here
+            mode[k_idx[chord & ~done & (small | (size > _CHORD_RATE * prev_size))]] = _QUASI
+            settle = full & ~done & (np.abs(step[:, 0]) < _CHORD_DELTA)
+            mode[k_idx[settle]] = _CHORD if chord_first else _QUASI
     stats.out_of_window += int(bad.sum())
     return np.where(bad, np.nan, theta[:, 0]), ev.resid
+
+
+def _distinct_columns(strength: FloatArray) -> list[tuple[int, list[int]]]:
+    """Columns of ``strength`` that differ: ``(representative, [columns equal to it])``."""
+    out: list[tuple[int, list[int]]] = []
+    for f in range(strength.shape[1]):
+        for rep, same in out:
+            if np.array_equal(strength[:, rep], strength[:, f]):
+                same.append(f)
+                break
+        else:
+            out.append((f, [f]))
+    return out
+
+
+def _pilot_nights(strength: FloatArray, group: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """The nights fitted first: per group, the least, median and greatest strength of each column.
+
+    ``strength`` (nights x fitted species) holds the true atmosphere's ``a_ns``; columns
+    that are equal (the dry species all scale with the airmass) choose the same nights.
+    Groups of fewer than :data:`_PILOT_MIN_GROUP` nights are all pilots (nothing to predict).
+    """
+    pilots = np.zeros(group.size, dtype=bool)
+    cols = [rep for rep, _ in _distinct_columns(strength)]
+    for g in np.unique(group):
+        sel = np.flatnonzero(group == g)
+        if sel.size < _PILOT_MIN_GROUP:
+            pilots[sel] = True
+            continue
+        for rep in cols:
+            by = sel[np.argsort(strength[sel, rep], kind="stable")]
+            pilots[by[[0, by.size // 2, -1]]] = True
+    return pilots
+
+
+def _predicted_alpha(alpha0: FloatArray, fitted: FloatArray, strength: FloatArray, group: NDArray[np.int64],
+                     pilots: NDArray[np.int64], ok: NDArray[np.bool_]) -> FloatArray:
+    """Starting strengths of the other nights from the pilots' optima.
+
+    Per group and fitted species ``s``, the pilots' correction ``c = alpha_opt / alpha0``
+    as a polynomial (least squares, degree 2 from three or more distinct strengths, less
+    from fewer) in the true strength ``a_ns``: the optimum's departure from
+    :func:`_alpha0` follows the curve of growth of the lines, a smooth function of the
+    column.  Species with equal strength columns share one fit.  Nights of a group
+    without a usable pilot (left the window, or a non-finite or non-positive
+    correction), or with a non-finite or non-positive prediction, keep ``alpha0``.
+
+    Parameters
+    ----------
+    alpha0 : ndarray, shape (nights, n_fit)
+        The analytic start (:func:`_alpha0`) of the fitted species.
+    fitted : ndarray, shape (n_pilots, n_fit)
+        The pilots' fitted strengths.
+    strength : ndarray, shape (nights, n_fit)
+        True strengths ``a_ns``.
+    group, pilots, ok : ndarray
+        Each night's group; the pilots' nights; the pilots whose fit stayed in the window.
+    """
+    poly = np.polynomial.polynomial
+    out = alpha0.copy()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        corr = fitted / alpha0[pilots]
+    usable = ok & np.all(np.isfinite(corr) & (corr > 0.0), axis=1)
+    pg = group[pilots]
+    cols = _distinct_columns(strength)
+    for g in np.unique(group):
+        use = usable & (pg == g)
+        if not use.any():
+            continue
+        sel = np.flatnonzero(group == g)
+        for rep, same_list in cols:
+            same = np.asarray(same_list, dtype=np.int64)
+            x, y = strength[pilots[use], rep], corr[use][:, same]
+            deg = min(2, np.unique(x).size - 1)
+            coef = poly.polyfit(x, y, deg) if deg > 0 else y.mean(axis=0, keepdims=True)
+            c = poly.polyval(strength[sel, rep], coef).T.reshape(sel.size, same.size)
+            with np.errstate(invalid="ignore"):
+                good = np.isfinite(c) & (c > 0.0)
+            block = alpha0[np.ix_(sel, same)]
+            out[np.ix_(sel, same)] = np.where(good, block * c, block)
+    return out
+
+
+def _forward_model_in_waves(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauArray,
+                            coeff: FloatArray, month: NDArray[np.int64], fit: NDArray[np.bool_],
+                            delta0: FloatArray, alpha0: FloatArray, strength: FloatArray,
+                            group: NDArray[np.int64], max_iter: int, tol_delta: float, stats: _FMStats,
+                            clock: _Clock | None = None, stage: str = "fm") -> tuple[FloatArray, FloatArray]:
+    """The mismatched fit, pilot nights first, then the others from the pilots' optima.
+
+    The strengths' start is what the fit's iterations are spent on: :func:`_alpha0`'s
+    ratio of optical depths misses the optimum by up to ~20 % of a line's depth (it
+    ignores the saturation of the lines, the LSF and the star), and each quasi-Newton
+    step gains a factor of only ~10-25 there.  The nights of one atmospheric state pair
+    (``group``: true and mismatch month) differ only in their strengths, so a few
+    pilots per group (:func:`_pilot_nights`) fitted from ``alpha0`` tell every other
+    night where its optimum lies (:func:`_predicted_alpha`).  Each night still ends at
+    its own least-squares optimum to the same tolerance (:func:`_forward_model`): the
+    start changes the iterations, not the optimum (tested against the one-wave fit).
+
+    Returns the fitted shifts and the residuals, as :func:`_forward_model`.
+    """
+    fit_idx = np.flatnonzero(fit)
+    pilots = _pilot_nights(strength[:, fit_idx], group)
+    if fit_idx.size == 0 or pilots.all():
+        return _forward_model(lsf, shifter, obs, tau, coeff, month, fit, delta0, max_iter, tol_delta, stats,
+                              alpha0=alpha0, clock=clock, stage=stage)
+    first = np.flatnonzero(pilots)
+    a0, a_true = alpha0[:, fit_idx], strength[:, fit_idx]
+
+    def predict(theta: FloatArray, ok: NDArray[np.bool_]) -> FloatArray:
+        return _predicted_alpha(a0, theta[first, 1:], a_true, group, first, ok[first])
+
+    return _forward_model(lsf, shifter, obs, tau, coeff, month, fit, delta0, max_iter, tol_delta, stats,
+                          alpha0=alpha0, clock=clock, stage=stage, first=pilots, predict=predict)
 
 
 def _bfgs(b: FloatArray, s: FloatArray, y: FloatArray) -> FloatArray:
@@ -789,8 +923,10 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
             clock(f"ccf:{name}")
             o = obs if name == "ccf_no_correction" else _divide(obs, tconv if name == "ccf_division"
                                                                 else conv[2])
-            u0, u1 = max(int(k_lo[sl].min()), 0), min(int(k_hi[sl].max()), up.shape[0])
-            corr[name][sl, u0:u1] = o @ up_t[:, u0:u1]
+            for b0 in range(0, o.shape[0], _CORR_NIGHTS):  # each few nights' own shifts
+                rows_b = slice(c0 + b0, c0 + min(b0 + _CORR_NIGHTS, o.shape[0]))
+                u0, u1 = max(int(k_lo[rows_b].min()), 0), min(int(k_hi[rows_b].max()), up.shape[0])
+                corr[name][rows_b, u0:u1] = o[b0: b0 + _CORR_NIGHTS] @ up_t[:, u0:u1]
         clock("observation")
     # CCF peaks: one vectorised root search per method and group of chunks (see _ccf_groups)
     for sel in _ccf_groups(task.delta_center, task.window_samples, chunk):
@@ -810,14 +946,21 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
         else:  # the simulated shift, and the templates scaled to the true atmosphere
             delta0 = task.delta_obs.copy()
             alpha0 = _alpha0(task, t_nat_mean / max(nn, 1)) if mism else None
-        d_fm, resid = _forward_model(
-            lsf, shifter, obs_all, task.tau_mismatch if mism else task.tau_true,
-            task.scale_mismatch if mism else task.scale_true,
-            task.state_mismatch if mism else task.state_true, fit[name], delta0, task.fm_max_iter, tol_delta,
-            stats[name], chord_first=not mism, alpha0=alpha0, clock=clock, stage=f"fm:{name}",
-            exact_start=not mism and noiseless_truth,
-            # the noise-free observation is the perfect model at its start (the simulated shift)
-            obs_is_start_model=not mism and noiseless_truth)
+        if alpha0 is not None:  # pilots first, the other nights from their optima
+            group = task.state_true * (int(task.state_mismatch.max()) + 1) + task.state_mismatch
+            d_fm, resid = _forward_model_in_waves(
+                lsf, shifter, obs_all, task.tau_mismatch, task.scale_mismatch, task.state_mismatch, fit[name],
+                delta0, alpha0, task.scale_true, group, task.fm_max_iter, tol_delta, stats[name],
+                clock=clock, stage=f"fm:{name}")
+        else:
+            d_fm, resid = _forward_model(
+                lsf, shifter, obs_all, task.tau_mismatch if mism else task.tau_true,
+                task.scale_mismatch if mism else task.scale_true,
+                task.state_mismatch if mism else task.state_true, fit[name], delta0, task.fm_max_iter,
+                tol_delta, stats[name], chord_first=not mism, clock=clock, stage=f"fm:{name}",
+                exact_start=not mism and noiseless_truth,
+                # the noise-free observation is the perfect model at its start (the simulated shift)
+                obs_is_start_model=not mism and noiseless_truth)
         deltas[name][:] = d_fm
         binned_sumsq(resid, bins_all, chunk, resid_sumsq[name])
 

@@ -167,9 +167,100 @@ def test_noiseless_observation_certifies_the_perfect_model(monkeypatch: pytest.M
     given = run_order(task)
     monkeypatch.setattr(core, "_forward_model", evaluated)
     evaluated_start = run_order(task)
-    assert seen == [True, False]  # the perfect model was handed the observation; the mismatched one not
+    # the perfect model was handed the observation; the mismatched one (pilots, then the rest) not
+    assert seen[0] and len(seen) > 1 and not any(seen[1:])
     for m in FORWARD_MODELS:
         np.testing.assert_array_equal(given.rv_m_s[m], evaluated_start.rv_m_s[m])
         np.testing.assert_array_equal(given.resid_sumsq[m], evaluated_start.resid_sumsq[m])
     assert given.fm_iterations["forward_model"] == 0
     np.testing.assert_array_equal(given.rv_m_s["forward_model"], 0.0)
+
+
+# --------------------------------------------------------------------------- the mismatched fit in two waves
+
+
+def test_pilots_span_each_strength_of_each_group() -> None:
+    from engine.sim import core
+
+    rng = np.random.default_rng(1)
+    airmass = rng.uniform(1.0, 2.0, 40)
+    water = airmass * rng.uniform(0.3, 3.0, 40)
+    strength = np.column_stack([water, airmass, airmass])  # two dry species: one column of choices
+    group = np.repeat([0, 1, 2], [18, 17, 5])
+    pilots = core._pilot_nights(strength, group)
+    for g in (0, 1):
+        sel = np.flatnonzero(group == g)
+        chosen = set(np.flatnonzero(pilots & (group == g)).tolist())
+        for col in (water, airmass):
+            by = sel[np.argsort(col[sel], kind="stable")]
+            assert {int(by[0]), int(by[by.size // 2]), int(by[-1])} <= chosen
+        assert len(chosen) <= 6  # three per distinct column
+    assert pilots[group == 2].all()  # below _PILOT_MIN_GROUP: nothing to predict, all fitted first
+
+
+def test_predicted_start_follows_a_smooth_correction_exactly() -> None:
+    """A correction quadratic in the true strength is recovered from three pilots per group."""
+    from engine.sim import core
+
+    rng = np.random.default_rng(2)
+    n = 30
+    strength = np.column_stack([rng.uniform(0.5, 4.0, n), rng.uniform(1.0, 2.0, n)])
+    alpha0 = rng.uniform(0.8, 1.2, (n, 2))
+    group = np.repeat([0, 1, 2], 10)
+    truth = alpha0 * np.column_stack([1.0 + 0.05 * strength[:, 0] - 0.01 * strength[:, 0] ** 2,
+                                      0.97 + 0.02 * strength[:, 1]])
+    truth[group == 1] *= 1.1  # each group its own curve
+    pilots = np.flatnonzero(core._pilot_nights(strength, group))
+    ok = np.ones(pilots.size, dtype=bool)
+    ok[group[pilots] == 2] = False  # group 2: its pilots left the window, nothing to learn from
+    fitted = np.where(ok[:, None], truth[pilots], np.nan)
+    start = core._predicted_alpha(alpha0, fitted, strength, group, pilots, ok)
+    np.testing.assert_allclose(start[group < 2], truth[group < 2], rtol=1e-10)
+    np.testing.assert_array_equal(start[group == 2], alpha0[group == 2])
+
+
+def test_waves_reach_the_one_wave_optimum_with_fewer_evaluations(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Pilots first, then the rest from their optima: the same optimum (to the fit's
+    tolerance), in fewer model evaluations; four state pairs, so four groups of pilots."""
+    import dataclasses
+
+    from engine.sim import core
+
+    cfg = SimulationConfig(min_nm=1000.0, max_nm=1024.0, n_orders=1, n_nights=64)
+    task = _tasks(cfg, star_lines_per_nm=6.0, telluric_lines_per_nm=2.0, seed=3)[0]
+    tau_t = np.stack([task.tau_true[0], 1.3 * task.tau_true[0]])
+    tau_m = np.stack([task.tau_mismatch[0], 0.8 * task.tau_mismatch[0]])
+    nights = np.arange(task.delta_obs.size)
+    task = dataclasses.replace(task, tau_true=tau_t, tau_mismatch=tau_m, state_true=1 + nights % 2,
+                               state_mismatch=1 + (nights // 2) % 2)
+    evaluations = {"waves": 0, "one": 0}
+    label = ["waves"]
+    evaluate, gradient = core._Evaluator.evaluate, core._Evaluator.gradient
+
+    def counted_evaluate(self: object, idx: np.ndarray, with_jac: bool) -> None:
+        if with_jac or idx.size:
+            evaluations[label[0]] += int(idx.size) * (2 if with_jac else 1)
+        evaluate(self, idx, with_jac)  # type: ignore[arg-type]
+
+    def counted_gradient(self: object, idx: np.ndarray) -> None:
+        evaluations[label[0]] += int(idx.size)
+        gradient(self, idx)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(core._Evaluator, "evaluate", counted_evaluate)
+    monkeypatch.setattr(core._Evaluator, "gradient", counted_gradient)
+    waves = run_order(task)
+    one_wave = core._forward_model
+
+    def single(lsf, shifter, obs, tau, coeff, month, fit, delta0, alpha0, strength, group,  # type: ignore[no-untyped-def]
+               max_iter, tol_delta, stats, clock=None, stage="fm"):
+        return one_wave(lsf, shifter, obs, tau, coeff, month, fit, delta0, max_iter, tol_delta, stats,
+                        alpha0=alpha0, clock=clock, stage=stage)
+
+    label[0] = "one"
+    monkeypatch.setattr(core, "_forward_model_in_waves", single)
+    one = run_order(task)
+    m = "forward_model_mismatch"
+    assert _max_diff(waves.rv_m_s[m], one.rv_m_s[m], m) < TOL_M_S
+    np.testing.assert_allclose(waves.resid_sumsq[m], one.resid_sumsq[m], rtol=1e-6, atol=1e-15)
+    assert not [i for i in waves.issues if i[1] == "fm_not_converged"]
+    assert evaluations["waves"] < 0.8 * evaluations["one"], evaluations
