@@ -18,9 +18,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import os
 import threading
 import weakref
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -29,6 +31,7 @@ from numpy.typing import NDArray
 
 from engine.constants import C_KM_S
 from engine.data.layout import DataDir
+from engine.data.unpacked import small_pages
 from engine.grid import NATIVE_STEP, LogGrid
 
 if TYPE_CHECKING:
@@ -479,22 +482,28 @@ def data_checksums(config: SimulationConfig, data: DataDir) -> dict[str, str]:
 def _site_templates(data: DataDir, site: str, lo: float, hi: float, species: Sequence[str]) -> SiteTemplates:
     """Twelve monthly states of one site, sliced to a common grid, held as float32.
 
-    Months are read one at a time in float32 (the products' precision, without a
-    float64 copy on the way): 12 months x 6 species over 350-2500 nm are 1.1 GB
-    instead of 2.3 GB.  Each order's slice is cast back to float64, and the
-    observation and every template read the same values.
+    Months are read in float32 (the products' precision, without a float64 copy on the
+    way): 12 months x 6 species over 350-2500 nm are 1.1 GB instead of 2.3 GB.  Each
+    order's slice is cast back to float64, and the observation and every template read
+    the same values.  Two threads read the months (each its own months, whole: the same
+    arrays as one by one): the copies out of the memory-mapped products are page faults
+    and memory passes that numpy runs without the GIL, 1.0-1.4 s -> 0.4-0.5 s for both
+    sites over 350-2500 nm on two cores (the study's workers wait for them).
     """
     from engine.atmosphere import load_telluric_state
 
-    grids: list[LogGrid] = []
-    raw: list[dict[str, NDArray[np.float32]]] = []
-    refs: list[float] = []
-    for m in range(1, 13):
+    def month(m: int) -> tuple[LogGrid, float, dict[str, NDArray[np.float32]]]:
         st = load_telluric_state(data, site, m, min_nm=lo, max_nm=hi, dtype=np.float32)
-        grids.append(st.grid)
-        refs.append(float(st.pwv_ref_mm))
-        raw.append({sp: np.asarray(st.tau[sp], dtype=np.float32) for sp in species if sp in st.tau})
-        del st
+        return st.grid, float(st.pwv_ref_mm), {sp: np.asarray(st.tau[sp], dtype=np.float32)
+                                              for sp in species if sp in st.tau}
+
+    with small_pages(), ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1),
+                                           thread_name_prefix="site-months") as threads:
+        months = list(threads.map(month, range(1, 13)))  # in month order whatever finishes first
+    grids = [g for g, _, _ in months]
+    refs = [r for _, r, _ in months]
+    raw = [t for _, _, t in months]
+    del months
     start = max(g.start for g in grids)
     stop = min(g.stop for g in grids)
     grid = LogGrid(start=start, n=stop - start, step=grids[0].step)

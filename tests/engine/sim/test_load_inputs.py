@@ -107,3 +107,31 @@ def test_site_templates_are_shared_while_some_inputs_hold_them(monkeypatch: pyte
     del first, second, narrower, rebuilt
     gc.collect()
     assert len(I._SITES) == 0  # nothing kept once no inputs hold the templates
+
+
+def test_site_months_are_read_by_two_threads_in_month_order(monkeypatch: pytest.MonkeyPatch,
+                                                            tmp_path: Path) -> None:
+    """The months are read concurrently (the first ones slowest) and land in month order."""
+    import os
+    import threading
+    import time
+
+    calls = _stand_ins(monkeypatch)
+    serial = engine.atmosphere.load_telluric_state
+    threads: set[int] = set()
+
+    def slow_first(data: DataDir, site: str, month: int, **kw: Any) -> _State:
+        threads.add(threading.get_ident())
+        time.sleep(0.02 * (13 - month) / 12)  # month 1 finishes last
+        return serial(data, site, month, **kw)  # type: ignore[no-any-return]
+
+    monkeypatch.setattr(engine.atmosphere, "load_telluric_state", slow_first)
+    cfg = SimulationConfig(min_nm=1002.0, max_nm=1008.0, n_orders=1, n_nights=8, species=("h2o", "o2"))
+    inputs = load_inputs(cfg, DataDir(tmp_path))
+    assert inputs.true.pwv_ref_mm == pytest.approx([3.0 + m / 10 for m in range(1, 13)])
+    for m in range(1, 13):  # each month's own arrays, on the common grid
+        st = serial(DataDir(tmp_path), "kitt_peak", m, min_nm=calls[0][2], max_nm=calls[0][3],
+                    dtype=np.float32)
+        sl = st.grid.slice_of(inputs.true.grid)
+        np.testing.assert_array_equal(inputs.true.tau[m - 1]["o2"], st.tau["o2"][sl])
+    assert len(threads) == min(2, os.cpu_count() or 1)
