@@ -730,14 +730,16 @@ def _forward_model_in_waves(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, 
     """The mismatched fit, pilot nights first, then the others from the pilots' optima.
 
     The strengths' start is what the fit's iterations are spent on: :func:`_alpha0`'s
-    ratio of optical depths misses the optimum by up to ~20 % of a line's depth (it
-    ignores the saturation of the lines, the LSF and the star), and each quasi-Newton
-    step gains a factor of only ~10-25 there.  The nights of one atmospheric state pair
-    (``group``: true and mismatch month) differ only in their strengths, so a few
-    pilots per group (:func:`_pilot_nights`) fitted from ``alpha0`` tell every other
-    night where its optimum lies (:func:`_predicted_alpha`).  Each night still ends at
-    its own least-squares optimum to the same tolerance (:func:`_forward_model`): the
-    start changes the iterations, not the optimum (tested against the one-wave fit).
+    ratio of optical depths misses the optimum by 1-6 % on real orders (up to ~60 % for
+    a weak species; it ignores the saturation of the lines, the LSF and the star), and
+    each quasi-Newton step gains a factor of only ~10-25 there.  The nights of one
+    atmospheric state pair (``group``: true and mismatch month) differ only in their
+    strengths, so a few pilots per group (:func:`_pilot_nights`) fitted from ``alpha0``
+    tell every other night where its optimum lies (:func:`_predicted_alpha`): 10-25x
+    nearer, and ~14 % fewer model evaluations per order.  Each night still ends at its
+    own least-squares optimum to the same tolerance (:func:`_forward_model`; tested
+    against the one-wave fit), except where the cost has several optima (saturated
+    bands: a comb of minima one native sample apart, docs/method.md "Known limitations").
 
     Returns the fitted shifts and the residuals, as :func:`_forward_model`.
     """
