@@ -622,11 +622,7 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
             theta[k_idx] += step
             prev_step[k_idx] = step
             prev_cost[k_idx] = cost[keep]
-            ok = shifter.valid(theta[k_idx, 0])
-            if not np.all(ok):
-                bad[k_idx[~ok]] = True
-                active[k_idx[~ok]] = False
-                theta[k_idx[~ok], 0] = delta0[k_idx[~ok]]
+            _drop_out_of_window(shifter, theta, delta0, k_idx, bad, active)
             small = size < tol_delta
             chord = km == _CHORD
             # done: a small step with the exact gradient, or a converged chord on a perfect fit
@@ -639,6 +635,16 @@ def _forward_model(lsf: BandedLSF, shifter: _Shifter, obs: FloatArray, tau: TauA
             mode[k_idx[settle]] = _CHORD if chord_first else _QUASI
     stats.out_of_window += int(bad.sum())
     return np.where(bad, np.nan, theta[:, 0]), ev.resid
+
+
+def _drop_out_of_window(shifter: _Shifter, theta: FloatArray, delta0: FloatArray, nights: NDArray[np.int64],
+                        bad: NDArray[np.bool_], active: NDArray[np.bool_]) -> None:
+    """Nights whose shift left the precomputed range: marked bad, stopped, shift back at its start."""
+    out = nights[~shifter.valid(theta[nights, 0])]
+    if out.size:
+        bad[out] = True
+        active[out] = False
+        theta[out, 0] = delta0[out]
 
 
 def _distinct_columns(strength: FloatArray) -> list[tuple[int, list[int]]]:
