@@ -40,7 +40,9 @@ Gauss-Newton with the analytic Jacobian (``dM/ddelta`` from the spline derivativ
 
 from __future__ import annotations
 
+import ctypes
 import math
+import os
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -818,6 +820,37 @@ def _species_depth(lsf: BandedLSF, tau: TauArray, coeff: FloatArray,
 _CCF_NAMES = ("ccf_no_correction", "ccf_division", "ccf_division_mismatch")
 
 
+#: glibc ``mallopt`` parameters (malloc.h): freed blocks up to 32 MB stay in the heap for reuse
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
+_KEEP_FREED = {_M_MMAP_THRESHOLD: 32 << 20, _M_TRIM_THRESHOLD: 256 << 20, _M_TOP_PAD: 64 << 20}
+_KEPT_IN: list[int] = []  # the process that set them (a forked child sets its own)
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc's malloc reuse freed arrays instead of returning them to the kernel (once per process).
+
+    An order allocates and frees a few hundred arrays of 0.1-10 MB.  glibc serves blocks
+    above its mmap threshold (128 KB, raised only as far as the largest block freed) with
+    ``mmap`` and returns them with ``munmap``, and trims the heap's top beyond 128 KB:
+    every new array is then fresh pages, each a page fault (~2 us on a VM).  With
+    blocks up to 32 MB taken from the heap and up to 256 MB of free heap kept, arrays
+    reuse resident memory: x1.1-1.4 less CPU per order (docs/method.md, "Engine 0.2.4"),
+    the same results bit for bit (only where the numbers live changes), a worker's
+    memory at its peak (+<= 256 MB free).  Returns whether the settings were applied: no
+    glibc (``mallopt`` missing), nothing happens.
+    """
+    if _KEPT_IN and _KEPT_IN[0] == os.getpid():
+        return True
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    applied = all(mallopt(param, value) == 1 for param, value in _KEEP_FREED.items())
+    _KEPT_IN[:] = [os.getpid()]
+    return applied
+
+
 def run_order(task: OrderTask, *, chunk: int = 32, timings: dict[str, float] | None = None,
               fm_start: str = "truth") -> OrderResult:
     """All requested methods for one order over all nights (the unit of work).
@@ -846,6 +879,7 @@ def run_order(task: OrderTask, *, chunk: int = 32, timings: dict[str, float] | N
     are small, parallelism comes from running orders in processes, and multi-threaded
     BLAS spinning on a shared machine slows small products by 10-40x.
     """
+    keep_freed_memory()
     with threadpool_limits(limits=1, user_api="blas"):
         return _run_order(task, chunk, _Clock(timings), fm_start)
 

@@ -14,7 +14,7 @@ from scipy.ndimage import spline_filter1d
 from engine._version import __version__
 from engine.constants import C_KM_S
 from engine.sim.config import SimulationConfig
-from engine.sim.core import N_DEPTH_BINS, OrderResult, OrderTask
+from engine.sim.core import N_DEPTH_BINS, OrderResult, OrderTask, keep_freed_memory
 from engine.sim.executors import LocalExecutor, OrderExecutor
 from engine.sim.inputs import SimulationInputs, SiteTemplates, input_margin_km_s
 from engine.sim.nights import STREAMS, Nights, make_nights
@@ -84,6 +84,7 @@ def build_tasks(config: SimulationConfig, inputs: SimulationInputs, nights: Nigh
     :data:`PREFILTER_PAD` samples), its noise stream comes from its edges, so an order's
     result is the same whichever other orders run with it.
     """
+    keep_freed_memory()  # each task's ~5 MB of arrays reuses the memory of the tasks already sent
     h = inputs.star_grid.step
     species = tuple(config.species)
     scale_t = _scales(nights, inputs.true, species)

@@ -264,3 +264,41 @@ def test_waves_reach_the_one_wave_optimum_with_fewer_evaluations(monkeypatch: py
     np.testing.assert_allclose(waves.resid_sumsq[m], one.resid_sumsq[m], rtol=1e-6, atol=1e-15)
     assert not [i for i in waves.issues if i[1] == "fm_not_converged"]
     assert evaluations["waves"] < 0.8 * evaluations["one"], evaluations
+
+
+def test_kept_freed_memory_changes_no_result(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """glibc's malloc told to keep freed arrays (``keep_freed_memory``): the same results, bit for
+    bit, as a process with the default allocator; set once per process (a fork sets its own)."""
+    import ctypes
+    import os
+    import pickle
+    import subprocess
+    import sys
+
+    from engine.sim import core
+
+    if not hasattr(ctypes.CDLL(None), "mallopt"):
+        pytest.skip("mallopt is glibc's")
+    assert core.keep_freed_memory() and core.keep_freed_memory()  # applied, then already applied
+    assert core._KEPT_IN == [os.getpid()]
+    cfg = SimulationConfig(min_nm=1000.0, max_nm=1016.0, n_orders=1, n_nights=24)
+    task = _tasks(cfg, star_lines_per_nm=3.0, telluric_lines_per_nm=1.0)[0]
+    (tmp_path / "task.pkl").write_bytes(pickle.dumps(task))
+    code = (
+        "import pickle, sys\n"
+        "from engine.sim import core\n"
+        "if sys.argv[1] == 'default':\n"
+        "    core.keep_freed_memory = lambda: False\n"
+        "task = pickle.load(open(sys.argv[2], 'rb'))\n"
+        "r = core.run_order(task)\n"
+        "pickle.dump((dict(r.rv_m_s), dict(r.resid_sumsq), core._KEPT_IN), open(sys.argv[3], 'wb'))\n")
+    out = {}
+    for mode in ("default", "kept"):
+        subprocess.run([sys.executable, "-c", code, mode, str(tmp_path / "task.pkl"), str(tmp_path / mode)],
+                       check=True)
+        out[mode] = pickle.loads((tmp_path / mode).read_bytes())
+    assert out["default"][2] == [] and len(out["kept"][2]) == 1
+    for m, rv in out["default"][0].items():
+        np.testing.assert_array_equal(rv, out["kept"][0][m], err_msg=m)
+    for m, sq in out["default"][1].items():
+        np.testing.assert_array_equal(sq, out["kept"][1][m], err_msg=m)
