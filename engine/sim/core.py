@@ -834,10 +834,10 @@ def keep_freed_memory() -> bool:
     ``mmap`` and returns them with ``munmap``, and trims the heap's top beyond 128 KB:
     every new array is then fresh pages, each a page fault (~2 us on a VM).  With
     blocks up to 32 MB taken from the heap and up to 256 MB of free heap kept, arrays
-    reuse resident memory: x1.1-1.4 less CPU per order (docs/method.md, "Engine 0.2.4"),
-    the same results bit for bit (only where the numbers live changes), a worker's
-    memory at its peak (+<= 256 MB free).  Returns whether the settings were applied: no
-    glibc (``mallopt`` missing), nothing happens.
+    reuse resident memory: x1.15 less CPU per order, x1.08-1.15 on the study
+    (docs/method.md, "Engine 0.2.4"), the same results bit for bit (only where the
+    numbers live changes), a worker's memory at its peak (+<= 256 MB free).  Returns
+    whether the settings are in force; without glibc (no ``mallopt``) nothing happens.
     """
     if _KEPT_IN and _KEPT_IN[0] == os.getpid():
         return True
@@ -847,7 +847,8 @@ def keep_freed_memory() -> bool:
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     applied = all(mallopt(param, value) == 1 for param, value in _KEEP_FREED.items())
-    _KEPT_IN[:] = [os.getpid()]
+    if applied:
+        _KEPT_IN[:] = [os.getpid()]
     return applied
 
 

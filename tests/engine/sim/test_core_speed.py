@@ -238,8 +238,7 @@ def test_waves_reach_the_one_wave_optimum_with_fewer_evaluations(monkeypatch: py
     evaluate, gradient = core._Evaluator.evaluate, core._Evaluator.gradient
 
     def counted_evaluate(self: object, idx: np.ndarray, with_jac: bool) -> None:
-        if with_jac or idx.size:
-            evaluations[label[0]] += int(idx.size) * (2 if with_jac else 1)
+        evaluations[label[0]] += int(idx.size) * (2 if with_jac else 1)  # a Jacobian costs ~2
         evaluate(self, idx, with_jac)  # type: ignore[arg-type]
 
     def counted_gradient(self: object, idx: np.ndarray) -> None:
