@@ -66,7 +66,8 @@ from engine.sim._kernels import (
 )
 from engine.sim.orders import BandedLSF, OrderGeometry, _weight_polynomials, shift_taps, shift_weights
 
-__all__ = ["N_DEPTH_BINS", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1", "run_order"]
+__all__ = ["N_DEPTH_BINS", "OrderGroup", "OrderResult", "OrderTask", "ccf_shift", "photon_sigma_snr1",
+           "run_order", "run_order_group", "shares_atmosphere"]
 
 FloatArray = NDArray[np.float64]
 #: optical-depth tables: float64, or float32 from products (cast to float64 in the arithmetic)
@@ -880,103 +881,227 @@ def run_order(task: OrderTask, *, chunk: int = 32, timings: dict[str, float] | N
     are small, parallelism comes from running orders in processes, and multi-threaded
     BLAS spinning on a shared machine slows small products by 10-40x.
     """
+    return run_order_group(OrderGroup((task,)), chunk=chunk, timings=timings, fm_start=fm_start)[0]
+
+
+@dataclass(frozen=True)
+class OrderGroup:
+    """Tasks of one order seen through one atmosphere, e.g. two stars of a study (one unit of work).
+
+    :func:`run_order_group` computes what depends only on the atmosphere and the
+    order once for all of them (:func:`shares_atmosphere`), and returns the same
+    results, bit for bit, as :func:`run_order` on each task.
+    """
+
+    tasks: tuple[OrderTask, ...]
+    #: the caller's label of the group (executors hand it back with the group's results)
+    tag: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.tasks:
+            raise ValueError("OrderGroup: no tasks")
+
+
+#: OrderTask fields that the atmosphere's work reads (:func:`shares_atmosphere`)
+_ATMOSPHERE_SCALARS = ("step", "truncation_sigma", "species", "methods", "microtelluric_depth",
+                       "fit_microtellurics")
+_ATMOSPHERE_ARRAYS = ("tau_true", "tau_mismatch", "state_true", "state_mismatch", "scale_true",
+                      "scale_mismatch")
+
+
+def shares_atmosphere(a: OrderTask, b: OrderTask) -> bool:
+    """Whether two tasks read the same atmosphere: same order, templates, nights' strengths and methods.
+
+    Then the transmissions ``T_n`` (true and mismatched) on the order's native samples,
+    their LSF convolutions ``K T_n``, the depth bins, the species' depths, the fitted
+    species, the mismatched fit's start strengths and the LSF operator are the same for
+    both, whatever their stars.  Arrays are compared by identity first, then by value.
+    """
+    def same(x: Any, y: Any) -> bool:
+        return x is y or (x.dtype == y.dtype and np.array_equal(x, y))
+
+    def geom(t: OrderTask) -> tuple[Any, ...]:
+        g = t.geom
+        return g.index, g.min_nm, g.max_nm, g.seg_start, g.seg_n, g.sigma_x
+
+    if geom(a) != geom(b) or not same(a.geom.pixel_x, b.geom.pixel_x):
+        return False
+    return (all(getattr(a, f) == getattr(b, f) for f in _ATMOSPHERE_SCALARS)
+            and all(same(getattr(a, f), getattr(b, f)) for f in _ATMOSPHERE_ARRAYS))
+
+
+def run_order_group(group: OrderGroup, *, chunk: int = 32, timings: dict[str, float] | None = None,
+                    fm_start: str = "truth") -> tuple[OrderResult, ...]:
+    """:func:`run_order` of every task of ``group``, the atmosphere's work done once.
+
+    Tasks that share the first one's atmosphere (:func:`shares_atmosphere`) run
+    together: per chunk of nights the true and mismatched transmissions, their
+    convolutions and depth bins once, then each task's star (shift, observation, CCFs,
+    fits).  Any other task runs on its own.  The results, in the group's order, equal
+    :func:`run_order`'s bit for bit (the same operations on the same arrays); the
+    second star of a study's order costs ~18 % less.  Parameters as :func:`run_order`.
+    """
     keep_freed_memory()
+    tasks = group.tasks
+    out: list[OrderResult | None] = [None] * len(tasks)
+    todo = list(range(len(tasks)))
     with threadpool_limits(limits=1, user_api="blas"):
-        return _run_order(task, chunk, _Clock(timings), fm_start)
+        while todo:
+            lead = tasks[todo[0]]
+            same = [k for k in todo if k == todo[0] or shares_atmosphere(lead, tasks[k])]
+            for k, r in zip(same, _run_orders([tasks[k] for k in same], chunk, _Clock(timings), fm_start),
+                            strict=True):
+                out[k] = r
+            todo = [k for k in todo if k not in same]
+    return tuple(r for r in out if r is not None)
 
 
-def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "truth") -> OrderResult:
-    if fm_start not in ("truth", "ccf"):
-        raise ValueError(f"fm_start={fm_start!r}: must be 'truth' or 'ccf'")
-    clock("setup")
-    geom, h = task.geom, task.step
-    lsf = BandedLSF(geom, h, task.truncation_sigma)
-    methods = task.methods
-    nn = task.delta_obs.size
-    taps = shift_taps(task.spline_order)
-    d_rest = task.rapidity_injected / h
-    j_lo = math.floor(min(task.delta_center.min() - task.window_samples, d_rest)) + int(taps[0]) - 2
-    j_hi = math.floor(max(task.delta_center.max() + task.window_samples, d_rest)) + int(taps[-1]) + 2
-    shifter = _Shifter(task, j_lo, j_hi)
-    u = lsf(shifter.v)  # templates of integer shifts
-    up = u - u.mean(axis=1, keepdims=True)
-    gram = _gram_band(up, taps.size)
+class _Atmosphere:
+    """What an order's nights share whatever the star: the LSF, transmissions, their depths.
 
-    # photon limit: the star at the injected velocity, no BC
-    s0, ds0 = shifter(np.array([d_rest]), derivative=True)
-    assert ds0 is not None
-    f0, df0 = lsf(s0)[0], lsf(ds0)[0] / h
+    Filled chunk by chunk by :meth:`chunk`; read by every star of a group.
+    """
 
-    need_true_div = "ccf_division" in methods or "forward_model" in methods
-    need_mism = "ccf_division_mismatch" in methods or "forward_model_mismatch" in methods
-    fm: list[str] = [m for m in ("forward_model", "forward_model_mismatch") if m in methods]
-    fit: dict[str, NDArray[np.bool_]] = {}
-    depth_true = _species_depth(lsf, task.tau_true, task.scale_true, task.state_true)
-    for name in fm:
-        depth = depth_true if name == "forward_model" else _species_depth(
-            lsf, task.tau_mismatch, task.scale_mismatch, task.state_mismatch)
-        fit[name] = depth > _MIN_FIT_DEPTH if task.fit_microtellurics else depth >= task.microtelluric_depth
+    def __init__(self, task: OrderTask, fm: list[str]) -> None:
+        self.task = task
+        self.lsf = BandedLSF(task.geom, task.step, task.truncation_sigma)
+        nn, geom = task.delta_obs.size, task.geom
+        self.need_mism = "ccf_division_mismatch" in task.methods or "forward_model_mismatch" in task.methods
+        self.fit: dict[str, NDArray[np.bool_]] = {}
+        self.depth_true = _species_depth(self.lsf, task.tau_true, task.scale_true, task.state_true)
+        for name in fm:
+            depth = self.depth_true if name == "forward_model" else _species_depth(
+                self.lsf, task.tau_mismatch, task.scale_mismatch, task.state_mismatch)
+            self.fit[name] = (depth > _MIN_FIT_DEPTH if task.fit_microtellurics
+                              else depth >= task.microtelluric_depth)
+        self.edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
+        self.resid_count = np.zeros(N_DEPTH_BINS)
+        self.tsum = np.zeros(geom.n_pix)
+        self.t_nat_mean = np.zeros(geom.seg_n)  # sum of the nights' true transmission on native samples
+        self.max_depth = 0.0
+        self.bins_all = np.empty((nn, geom.n_pix), dtype=np.intp)
+        self._alpha0: FloatArray | None = None
 
-    edges = np.linspace(0.0, 1.0, N_DEPTH_BINS + 1)
-    resid_count = np.zeros(N_DEPTH_BINS)
-    resid_sumsq = {m: np.zeros(N_DEPTH_BINS) for m in fm}
-    deltas = {m: np.full(nn, np.nan) for m in (*_CCF_NAMES, *fm)}
-    tsum = np.zeros(geom.n_pix)
-    t_nat_mean = np.zeros(geom.seg_n)  # sum of the nights' true transmission on native samples
-    max_depth = 0.0
-    edge_count = dict.fromkeys(_CCF_NAMES, 0)
-    stats = {m: _FMStats() for m in fm}
-    rng = np.random.default_rng(np.random.SeedSequence(list(task.noise_seed))) if task.noise_snr > 0 else None
-    tol_delta = _GN_TOL_V_M_S / (C_M_S * h)
-
-    # observations, their divisions and CCF correlations, in chunks of nights
-    ccf_names = [m for m in _CCF_NAMES if m in methods or (m == "ccf_division" and need_true_div)
-                 or (m == "ccf_division_mismatch" and need_mism)]
-    obs_all = np.empty((nn, geom.n_pix))
-    bins_all = np.empty((nn, geom.n_pix), dtype=np.intp)
-    # correlations only with the shifts each chunk's CCF searches can reach (ccf_shift reads
-    # a night's window, +-2 for its bracket, plus the spline taps; the rest stays NaN)
-    corr = {name: np.full((nn, up.shape[0]), np.nan) for name in ccf_names}
-    up_t = np.ascontiguousarray(up.T)
-    k_lo = np.ceil(task.delta_center - task.window_samples).astype(np.int64) - 2 + int(taps[0]) - j_lo
-    k_hi = np.floor(task.delta_center + task.window_samples).astype(np.int64) + 2 + int(taps[-1]) - j_lo + 1
-    no_fit, no_coeff = np.zeros(0, dtype=np.int64), np.zeros((nn, 0))
-    clock("observation")
-    for c0 in range(0, nn, chunk):
-        sl = slice(c0, min(c0 + chunk, nn))
+    def chunk(self, sl: slice) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """Nights ``sl``: native ``T_true``, ``K T_true`` and ``K T_mismatch`` (None if unused)."""
+        task, lsf = self.task, self.lsf
         t_true = _transmission(task.tau_true, task.scale_true[sl], task.state_true[sl] - 1)
-        t_nat_mean += t_true.sum(axis=0)
-        q0, w, dw = shifter.taps_of(task.delta_obs[sl])
-        st = shifted_blocks(shifter.v, q0, w, dw, t_true, task.tau_true, no_fit, no_coeff[sl], no_fit,
-                            False)[:, 0]  # S(x - delta_obs) T_true in one pass
-        rows = [st, t_true]
-        if need_mism:
-            rows.append(_transmission(task.tau_mismatch, task.scale_mismatch[sl],
-                                      task.state_mismatch[sl] - 1))
-        del st, t_true
-        conv = [lsf(x) for x in rows]
-        del rows
-        obs, tconv = conv[0], conv[1]
-        if rng is not None:
-            obs = obs + rng.standard_normal(obs.shape) * np.sqrt(np.maximum(obs, 0.0)) / task.noise_snr
-        obs_all[sl] = obs
-        tsum += tconv.sum(axis=0)
-        max_depth = max(max_depth, depth_bins(tconv, edges, bins_all[sl], resid_count))
+        self.t_nat_mean += t_true.sum(axis=0)
+        tconv = lsf(t_true)
+        mconv = lsf(_transmission(task.tau_mismatch, task.scale_mismatch[sl], task.state_mismatch[sl] - 1)
+                    ) if self.need_mism else None
+        self.tsum += tconv.sum(axis=0)
+        depth = depth_bins(tconv, self.edges, self.bins_all[sl], self.resid_count)
+        self.max_depth = max(self.max_depth, depth)
+        return t_true, tconv, mconv
+
+    def alpha0(self) -> FloatArray:
+        """The mismatched fit's start strengths (:func:`_alpha0`), once the chunks are done."""
+        if self._alpha0 is None:
+            nn = self.task.delta_obs.size
+            self._alpha0 = _alpha0(self.task, self.t_nat_mean / max(nn, 1))
+        return self._alpha0
+
+
+class _Star:
+    """One task's star over an order: shifted templates, observations and the CCFs' correlations."""
+
+    def __init__(self, task: OrderTask, atm: _Atmosphere, ccf_names: list[str]) -> None:
+        self.task = task
+        lsf, h, nn = atm.lsf, task.step, task.delta_obs.size
+        taps = shift_taps(task.spline_order)
+        self.taps = taps
+        d_rest = task.rapidity_injected / h
+        self.j_lo = math.floor(min(task.delta_center.min() - task.window_samples, d_rest)) + int(taps[0]) - 2
+        j_hi = math.floor(max(task.delta_center.max() + task.window_samples, d_rest)) + int(taps[-1]) + 2
+        self.shifter = _Shifter(task, self.j_lo, j_hi)
+        u = lsf(self.shifter.v)  # templates of integer shifts
+        up = u - u.mean(axis=1, keepdims=True)
+        self.gram = _gram_band(up, taps.size)
+        # photon limit: the star at the injected velocity, no BC
+        s0, ds0 = self.shifter(np.array([d_rest]), derivative=True)
+        assert ds0 is not None
+        self.f0, self.df0 = lsf(s0)[0], lsf(ds0)[0] / h
+        self.obs_all = np.empty((nn, task.geom.n_pix))
+        # correlations only with the shifts each chunk's CCF searches can reach (ccf_shift reads
+        # a night's window, +-2 for its bracket, plus the spline taps; the rest stays NaN)
+        self.corr = {name: np.full((nn, up.shape[0]), np.nan) for name in ccf_names}
+        self.up_t = np.ascontiguousarray(up.T)
+        self.n_shift = up.shape[0]
+        lo = np.ceil(task.delta_center - task.window_samples).astype(np.int64)
+        hi = np.floor(task.delta_center + task.window_samples).astype(np.int64)
+        self.k_lo = lo - 2 + int(taps[0]) - self.j_lo
+        self.k_hi = hi + 2 + int(taps[-1]) - self.j_lo + 1
+        self.rng = (np.random.default_rng(np.random.SeedSequence(list(task.noise_seed))) if task.noise_snr > 0
+                    else None)
+
+    def chunk(self, sl: slice, atm: _Atmosphere, t_true: FloatArray, tconv: FloatArray,
+              mconv: FloatArray | None, ccf_names: list[str], clock: _Clock) -> None:
+        """Nights ``sl``: the observed spectra and their (divided) correlations with the templates."""
+        task, lsf = self.task, atm.lsf
+        no_fit = np.zeros(0, dtype=np.int64)
+        q0, w, dw = self.shifter.taps_of(task.delta_obs[sl])
+        st = shifted_blocks(self.shifter.v, q0, w, dw, t_true, task.tau_true, no_fit,
+                            np.zeros((t_true.shape[0], 0)), no_fit, False)[:, 0]  # S(x - delta_obs) T_true
+        obs = lsf(st)
+        del st
+        if self.rng is not None:
+            obs = obs + self.rng.standard_normal(obs.shape) * np.sqrt(np.maximum(obs, 0.0)) / task.noise_snr
+        self.obs_all[sl] = obs
+        c0 = sl.start
         for name in ccf_names:
             clock(f"ccf:{name}")
             o = obs if name == "ccf_no_correction" else _divide(obs, tconv if name == "ccf_division"
-                                                                else conv[2])
+                                                                else mconv)  # type: ignore[arg-type]
             for b0 in range(0, o.shape[0], _CORR_NIGHTS):  # each few nights' own shifts
                 rows_b = slice(c0 + b0, c0 + min(b0 + _CORR_NIGHTS, o.shape[0]))
-                u0, u1 = max(int(k_lo[rows_b].min()), 0), min(int(k_hi[rows_b].max()), up.shape[0])
-                corr[name][rows_b, u0:u1] = o[b0: b0 + _CORR_NIGHTS] @ up_t[:, u0:u1]
+                u0, u1 = max(int(self.k_lo[rows_b].min()), 0), min(int(self.k_hi[rows_b].max()), self.n_shift)
+                self.corr[name][rows_b, u0:u1] = o[b0: b0 + _CORR_NIGHTS] @ self.up_t[:, u0:u1]
         clock("observation")
+
+
+def _run_orders(tasks: list[OrderTask], chunk: int, clock: _Clock, fm_start: str = "truth"
+                ) -> list[OrderResult]:
+    """Every task of one atmosphere (:func:`shares_atmosphere`): shared chunks, then each star's methods."""
+    if fm_start not in ("truth", "ccf"):
+        raise ValueError(f"fm_start={fm_start!r}: must be 'truth' or 'ccf'")
+    clock("setup")
+    lead = tasks[0]
+    methods = lead.methods
+    nn = lead.delta_obs.size
+    fm: list[str] = [m for m in ("forward_model", "forward_model_mismatch") if m in methods]
+    atm = _Atmosphere(lead, fm)
+    need_true_div = "ccf_division" in methods or "forward_model" in methods
+    ccf_names = [m for m in _CCF_NAMES if m in methods or (m == "ccf_division" and need_true_div)
+                 or (m == "ccf_division_mismatch" and atm.need_mism)]
+    stars = [_Star(task, atm, ccf_names) for task in tasks]
+    clock("observation")
+    # observations, their divisions and CCF correlations, in chunks of nights
+    for c0 in range(0, nn, chunk):
+        sl = slice(c0, min(c0 + chunk, nn))
+        t_true, tconv, mconv = atm.chunk(sl)
+        for star in stars:
+            star.chunk(sl, atm, t_true, tconv, mconv, ccf_names, clock)
+        del t_true, tconv, mconv
+    return [_finish(star, atm, fm, ccf_names, chunk, clock, fm_start) for star in stars]
+
+
+def _finish(star: _Star, atm: _Atmosphere, fm: list[str], ccf_names: list[str], chunk: int, clock: _Clock,
+            fm_start: str) -> OrderResult:
+    """One star's CCF peaks, forward-model fits and result, from its observations."""
+    task, lsf, shifter = star.task, atm.lsf, star.shifter
+    geom, h, nn, methods = task.geom, task.step, task.delta_obs.size, task.methods
+    deltas = {m: np.full(nn, np.nan) for m in (*_CCF_NAMES, *fm)}
+    edge_count = dict.fromkeys(_CCF_NAMES, 0)
+    stats = {m: _FMStats() for m in fm}
+    resid_sumsq = {m: np.zeros(N_DEPTH_BINS) for m in fm}
+    tol_delta = _GN_TOL_V_M_S / (C_M_S * h)
     # CCF peaks: one vectorised root search per method and group of chunks (see _ccf_groups)
     for sel in _ccf_groups(task.delta_center, task.window_samples, chunk):
         for name in ccf_names:
             clock(f"ccf:{name}")
-            d, edge = ccf_shift(corr[name][sel], gram, j_lo, task.delta_center[sel], task.window_samples,
-                                task.spline_order)
+            d, edge = ccf_shift(star.corr[name][sel], star.gram, star.j_lo, task.delta_center[sel],
+                                task.window_samples, task.spline_order)
             edge_count[name] += int(edge.sum())
             deltas[name][sel] = np.where(edge, np.nan, d)
     noiseless_truth = fm_start == "truth" and task.noise_snr == 0.0
@@ -988,24 +1113,24 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
             delta0, alpha0 = np.where(np.isfinite(ccf), ccf, task.delta_center), None
         else:  # the simulated shift, and the templates scaled to the true atmosphere
             delta0 = task.delta_obs.copy()
-            alpha0 = _alpha0(task, t_nat_mean / max(nn, 1)) if mism else None
+            alpha0 = atm.alpha0() if mism else None
         if alpha0 is not None:  # pilots first, the other nights from their optima
             group = task.state_true * (int(task.state_mismatch.max()) + 1) + task.state_mismatch
             d_fm, resid = _forward_model_in_waves(
-                lsf, shifter, obs_all, task.tau_mismatch, task.scale_mismatch, task.state_mismatch, fit[name],
-                delta0, alpha0, task.scale_true, group, task.fm_max_iter, tol_delta, stats[name],
-                clock=clock, stage=f"fm:{name}")
+                lsf, shifter, star.obs_all, task.tau_mismatch, task.scale_mismatch, task.state_mismatch,
+                atm.fit[name], delta0, alpha0, task.scale_true, group, task.fm_max_iter, tol_delta,
+                stats[name], clock=clock, stage=f"fm:{name}")
         else:
             d_fm, resid = _forward_model(
-                lsf, shifter, obs_all, task.tau_mismatch if mism else task.tau_true,
+                lsf, shifter, star.obs_all, task.tau_mismatch if mism else task.tau_true,
                 task.scale_mismatch if mism else task.scale_true,
-                task.state_mismatch if mism else task.state_true, fit[name], delta0, task.fm_max_iter,
+                task.state_mismatch if mism else task.state_true, atm.fit[name], delta0, task.fm_max_iter,
                 tol_delta, stats[name], chord_first=not mism, clock=clock, stage=f"fm:{name}",
                 exact_start=not mism and noiseless_truth,
                 # the noise-free observation is the perfect model at its start (the simulated shift)
                 obs_is_start_model=not mism and noiseless_truth)
         deltas[name][:] = d_fm
-        binned_sumsq(resid, bins_all, chunk, resid_sumsq[name])
+        binned_sumsq(resid, atm.bins_all, chunk, resid_sumsq[name])
 
     clock(None)
     issues: list[tuple[str, str, int]] = []
@@ -1017,16 +1142,17 @@ def _run_order(task: OrderTask, chunk: int, clock: _Clock, fm_start: str = "trut
             issues.append((name, "fm_not_converged", fm_stats.unconverged))
         if fm_stats.out_of_window:
             issues.append((name, "fm_left_window", fm_stats.out_of_window))
-    tmean = tsum / max(nn, 1)
+    tmean = atm.tsum / max(nn, 1)
     photon = {
-        "none": photon_sigma_snr1(f0, df0),
-        "T": photon_sigma_snr1(f0, df0, tmean),
-        "T2": photon_sigma_snr1(f0, df0, tmean * tmean),
+        "none": photon_sigma_snr1(star.f0, star.df0),
+        "T": photon_sigma_snr1(star.f0, star.df0, tmean),
+        "T2": photon_sigma_snr1(star.f0, star.df0, tmean * tmean),
     }
     rv = {name: _rv_error((deltas[name] - task.delta_bc) * h, task.rapidity_injected) for name in methods}
     return OrderResult(
-        index=geom.index, rv_m_s=rv, photon_sigma_snr1_m_s=photon, max_depth=max_depth,
-        species_max_depth=depth_true, fitted=fit, resid_sumsq=resid_sumsq, resid_count=resid_count,
+        index=geom.index, rv_m_s=rv, photon_sigma_snr1_m_s=photon, max_depth=atm.max_depth,
+        species_max_depth=atm.depth_true.copy(), fitted={m: f.copy() for m, f in atm.fit.items()},
+        resid_sumsq=resid_sumsq, resid_count=atm.resid_count.copy(),
         fm_iterations={m: st.iterations for m, st in stats.items()}, n_pix=geom.n_pix,
         issues=tuple(issues),
     )
