@@ -9,7 +9,7 @@ Public API (see docs/method.md for every modelling choice)::
     rows = budget(result, [INSTRUMENTS["NEID"], BANDS["J"], resolve_range("1100-1300")])
 """
 
-from engine.sim.cache import ResultCache, simulate, simulation_key
+from engine.sim.cache import ResultCache, simulate, simulate_many, simulation_key
 from engine.sim.config import METHODS, ConfigError, SimulationConfig
 from engine.sim.core import photon_sigma_snr1
 from engine.sim.inputs import (
@@ -72,5 +72,6 @@ __all__ = [
     "resolve_range",
     "run_simulation",
     "simulate",
+    "simulate_many",
     "simulation_key",
 ]

@@ -45,14 +45,15 @@ import numpy as np
 from engine.data.layout import DataDir
 from engine.data.store import load_arrays, read_json, save_arrays, write_json_atomic
 from engine.sim.config import SimulationConfig
-from engine.sim.core import OrderResult
+from engine.sim.core import OrderGroup, OrderResult
 from engine.sim.executors import OrderExecutor
 from engine.sim.inputs import InputsSource, SimulationInputs, as_source
 from engine.sim.nights import Nights
 from engine.sim.orders import order_edges_nm
 from engine.sim.result import SimulationResult
 
-__all__ = ["CORRUPT_ERRORS", "OrderCache", "ResultCache", "cached_result", "simulate", "simulation_key"]
+__all__ = ["CORRUPT_ERRORS", "OrderCache", "ResultCache", "cached_result", "simulate", "simulate_many",
+           "simulation_key"]
 
 #: what reading a damaged ``.npz`` raises (numpy, zipfile, zlib, json, a missing member or field)
 CORRUPT_ERRORS: tuple[type[BaseException], ...] = (
@@ -358,69 +359,182 @@ def simulate(
     RuntimeError
         The inputs carry other checksums than the source announced (a source bug).
     """
+    return _simulate_all([_Want(config, as_source(source), orders, progress)], cache, workers, executor)[0]
+
+
+def simulate_many(
+    configs: Sequence[SimulationConfig],
+    sources: Sequence[InputsSource | DataDir | SimulationInputs],
+    *,
+    cache: ResultCache | None = None,
+    progress: Sequence[Callable[[str, float, str], None] | None] | None = None,
+    workers: int = 1,
+    executor: OrderExecutor | None = None,
+) -> list[SimulationResult]:
+    """:func:`simulate` of several whole simulations at once, each order's shared work done once.
+
+    The orders still to compute run as :class:`~engine.sim.core.OrderGroup` s
+    (:func:`engine.sim.run.build_groups`): an order that two configurations see
+    through the same atmosphere (a study's stars: same sites, nights, coverage and
+    methods) is one unit of work, whose transmissions, convolutions and depth bins
+    are computed once (:func:`engine.sim.core.run_order_group`, ~18 % less for the
+    second star).  Every result, order and cache entry is the same, bit for bit, as
+    :func:`simulate` of each configuration alone; cached orders and whole results are
+    reused the same way.  ``progress[k]`` reports configuration ``k``'s stages.
+    """
+    if len(configs) != len(sources) or (progress is not None and len(progress) != len(configs)):
+        raise ValueError(f"simulate_many: {len(configs)} configurations, {len(sources)} sources, "
+                         f"{'no' if progress is None else len(progress)} progress callbacks: one of each per "
+                         "configuration")
+    tell = progress if progress is not None else [None] * len(configs)
+    wants = [_Want(c, as_source(s), None, p) for c, s, p in zip(configs, sources, tell, strict=True)]
+    return _simulate_all(wants, cache, workers, executor)
+
+
+@dataclasses.dataclass
+class _Want:
+    """One simulation asked of :func:`_simulate_all`, and its state there."""
+
+    config: SimulationConfig
+    source: InputsSource
+    orders: Sequence[int] | None
+    progress: Callable[[str, float, str], None] | None
+    got: dict[int, OrderResult] = dataclasses.field(default_factory=dict)
+    okeys: dict[int, str] = dataclasses.field(default_factory=dict)  # order index -> order key
+    result: SimulationResult | None = None
+
+    def tell(self, stage: str, fraction: float, message: str) -> None:
+        if self.progress is not None:
+            self.progress(stage, fraction, message)
+
+    @property
+    def idx(self) -> list[int]:
+        n = self.config.n_orders
+        return list(range(n)) if self.orders is None else sorted(set(int(i) for i in self.orders))
+
+
+def _simulate_all(wants: list[_Want], cache: ResultCache | None, workers: int,
+                  executor: OrderExecutor | None) -> list[SimulationResult]:
+    """Every wanted result: cache hits, then the missing orders of all of them, grouped."""
     from engine.sim.nights import make_nights
-    from engine.sim.run import assemble, order_range_nm, run_orders, run_simulation
+    from engine.sim.run import assemble, order_range_nm
 
-    src = as_source(source)
-    checksums = dict(src.checksums(config))
-    key = config.key(checksums)
-    if cache is not None and (hit := cached_result(config, checksums, cache, orders)) is not None:
-        if progress:
-            progress("cache", 1.0, f"cached result {key}")
-        return hit
+    checksums = [dict(w.source.checksums(w.config)) for w in wants]
+    keys = [w.config.key(c) for w, c in zip(wants, checksums, strict=True)]
     if cache is None:
-        lo, hi = order_range_nm(config, orders)
-        inputs = src.load(config, min_nm=lo, max_nm=hi)
-        _check_checksums(key, config, inputs)
-        return run_simulation(config, inputs, progress=progress, workers=workers, orders=orders,
-                              executor=executor)
-    idx = list(range(config.n_orders)) if orders is None else sorted(set(int(i) for i in orders))
-    edges = order_edges_nm(config.min_nm, config.max_nm, config.n_orders, config.order_edges_nm)
-    okeys = {i: config.order_key(float(edges[i]), float(edges[i + 1]), checksums) for i in idx}
-    got = {i: r for i in idx if (r := cache.orders.get(okeys[i], i)) is not None}
-    nkey = config.nights_key(checksums)
-    shared = cache.orders.get_nights(nkey)
-    pending = [i for i in idx if i not in got]
-    while pending or shared is None:
-        with cache.orders.claim([okeys[i] for i in pending]) as claimed:
-            mine = [i for i in pending if okeys[i] in claimed]
-            for i in mine:  # finished by another process since we looked
-                if (r := cache.orders.get(okeys[i], i)) is not None:
-                    got[i] = r
-            mine = [i for i in mine if i not in got]
-            if mine or shared is None:
-                lo, hi = order_range_nm(config, mine or idx[:1])
-                if progress:
-                    progress("inputs", 0.0, f"loading inputs for {len(mine)} orders ({lo:.1f}-{hi:.1f} nm)")
-                inputs = src.load(config, min_nm=lo, max_nm=hi)
-                _check_checksums(key, config, inputs)
-                if progress:
-                    progress("nights", 0.0, f"{config.n_nights} nights")
-                nights = make_nights(config, inputs)
-                if shared is None:
-                    cache.orders.put_nights(nkey, nights, inputs.description)
-                    shared = (nights, inputs.description)
+        runs = []
+        for w, key in zip(wants, keys, strict=True):
+            lo, hi = order_range_nm(w.config, w.orders)
+            inputs = w.source.load(w.config, min_nm=lo, max_nm=hi)
+            _check_checksums(key, w.config, inputs)
+            w.tell("nights", 0.0, f"{w.config.n_nights} nights")
+            runs.append((w, inputs, make_nights(w.config, inputs), w.idx))
+        _run_groups(runs, workers, executor, None)
+        for w, inputs, nights, idx in runs:
+            w.tell("assemble", 1.0, "assembling result")
+            w.result = assemble(w.config, nights, [w.got[i] for i in idx], inputs.checksums,
+                                inputs.description)
+        return [w.result for w in wants if w.result is not None]
+    shared: list[tuple[Nights, str] | None] = []
+    for w, c, key in zip(wants, checksums, keys, strict=True):
+        if (hit := cached_result(w.config, c, cache, w.orders)) is not None:
+            w.tell("cache", 1.0, f"cached result {key}")
+            w.result = hit
+        edges = order_edges_nm(w.config.min_nm, w.config.max_nm, w.config.n_orders, w.config.order_edges_nm)
+        if w.result is None:
+            w.okeys = {i: w.config.order_key(float(edges[i]), float(edges[i + 1]), c) for i in w.idx}
+            w.got = {i: r for i in w.idx if (r := cache.orders.get(w.okeys[i], i)) is not None}
+        shared.append(cache.orders.get_nights(w.config.nights_key(c)) if w.result is None else None)
+    open_ = [k for k, w in enumerate(wants) if w.result is None]
 
-                def store(r: OrderResult, into: OrderCache = cache.orders) -> None:
-                    into.put(okeys[r.index], r)
+    def pending(k: int) -> list[int]:
+        return [i for i in wants[k].idx if i not in wants[k].got]
 
-                for r in run_orders(config, inputs, nights, mine, progress=progress, workers=workers,
-                                    executor=executor, on_result=store):
-                    got[r.index] = r
-        others = [i for i in pending if i not in got]
-        for i in others:  # computed by another process right now: wait, then read
-            cache.orders.wait(okeys[i])
-            if (r := cache.orders.get(okeys[i], i)) is not None:
-                got[i] = r
-        pending = [i for i in idx if i not in got]  # an owner that died left its orders to us
-    nights, description = shared
-    cache.put_manifest(config, checksums)  # only once its orders exist: the views then show them
-    if progress:
-        progress("assemble", 1.0, "assembling result")
-    result = assemble(config, nights, [got[i] for i in idx], checksums, description)
-    if orders is None:
-        cache.put(result)
-    return result
+    while any(pending(k) or shared[k] is None for k in open_):
+        claim = sorted({wants[k].okeys[i] for k in open_ for i in pending(k)})
+        with cache.orders.claim(claim) as claimed_keys:
+            claimed = set(claimed_keys)
+            runs = []
+            for k in open_:
+                w = wants[k]
+                mine = [i for i in pending(k) if w.okeys[i] in claimed]
+                for i in mine:  # finished by another process since we looked
+                    if (r := cache.orders.get(w.okeys[i], i)) is not None:
+                        w.got[i] = r
+                mine = [i for i in mine if i not in w.got]
+                if not mine and shared[k] is not None:
+                    continue
+                lo, hi = order_range_nm(w.config, mine or w.idx[:1])
+                w.tell("inputs", 0.0, f"loading inputs for {len(mine)} orders ({lo:.1f}-{hi:.1f} nm)")
+                inputs = w.source.load(w.config, min_nm=lo, max_nm=hi)
+                _check_checksums(keys[k], w.config, inputs)
+                w.tell("nights", 0.0, f"{w.config.n_nights} nights")
+                nights = make_nights(w.config, inputs)
+                if shared[k] is None:
+                    cache.orders.put_nights(w.config.nights_key(checksums[k]), nights, inputs.description)
+                    shared[k] = (nights, inputs.description)
+                runs.append((w, inputs, nights, mine))
+            _run_groups(runs, workers, executor, cache.orders)
+        for k in open_:  # computed by another process right now: wait, then read
+            w = wants[k]
+            for i in pending(k):
+                cache.orders.wait(w.okeys[i])
+                if (r := cache.orders.get(w.okeys[i], i)) is not None:
+                    w.got[i] = r
+        # an owner that died left its orders to us: the loop claims them
+    for k in open_:
+        w, sk = wants[k], shared[k]
+        assert sk is not None
+        cache.put_manifest(w.config, checksums[k])  # only once its orders exist: the views then show them
+        w.tell("assemble", 1.0, "assembling result")
+        w.result = assemble(w.config, sk[0], [w.got[i] for i in w.idx], checksums[k], sk[1])
+        if w.orders is None:
+            cache.put(w.result)
+    return [w.result for w in wants if w.result is not None]
+
+
+def _run_groups(runs: list[tuple[_Want, SimulationInputs, Nights, list[int]]], workers: int,
+                executor: OrderExecutor | None, store: OrderCache | None) -> None:
+    """The orders of ``runs`` as groups (:func:`engine.sim.run.build_groups`) on the executor.
+
+    Each result goes to its run's ``got`` (and to ``store`` under its order key) as it
+    arrives; each run reports ``orders k/n`` of its own orders.
+    """
+    from engine.sim.executors import LocalExecutor
+    from engine.sim.inputs import input_margin_km_s
+    from engine.sim.run import build_groups, order_range_nm
+
+    runs = [r for r in runs if r[3]]
+    if not runs:
+        return
+    for w, inputs, _, idx in runs:
+        if idx[0] < 0 or idx[-1] >= w.config.n_orders:
+            raise ValueError(f"orders {idx[0]}..{idx[-1]}: the configuration has orders "
+                             f"0..{w.config.n_orders - 1}")
+        inputs.check_covers(*order_range_nm(w.config, idx), input_margin_km_s(w.config) - 10.0)
+    members: list[tuple[int, ...]] = []  # each group's runs, by tag
+
+    def groups() -> Iterator[OrderGroup]:
+        for tag, (g, of) in enumerate(build_groups([(w.config, inp, n, idx) for w, inp, n, idx in runs])):
+            members.append(of)
+            yield dataclasses.replace(g, tag=tag)
+
+    done = [0] * len(runs)
+    for w, _, _, idx in runs:
+        w.tell("orders", 0.0, f"0/{len(idx)} orders")
+
+    def arrived(tagged: tuple[int, tuple[OrderResult, ...]]) -> None:
+        tag, results = tagged
+        for k, r in zip(members[tag], results, strict=True):
+            w, _, _, idx = runs[k]
+            if store is not None:
+                store.put(w.okeys[r.index], r)
+            w.got[r.index] = r
+            done[k] += 1
+            w.tell("orders", done[k] / len(idx), f"{done[k]}/{len(idx)} orders")
+
+    ex = executor if executor is not None else LocalExecutor(workers)
+    ex.run_groups(groups(), max(len(idx) for *_, idx in runs), None, arrived)
 
 
 def assembled_result(key: str, cache: ResultCache) -> SimulationResult | None:

@@ -6,6 +6,11 @@ bit: :func:`engine.sim.core.run_order` is a pure function of its task, and BLAS 
 single-threaded inside it), so the executor is an execution knob like the number of
 workers, never part of a cache key.
 
+A unit of work is one order (:class:`~engine.sim.core.OrderTask`, :meth:`OrderExecutor.run`)
+or a group of tasks of one order seen through one atmosphere, e.g. a study's two stars
+(:class:`~engine.sim.core.OrderGroup`, :meth:`OrderExecutor.run_groups`: the
+atmosphere's work done once, :func:`~engine.sim.core.run_order_group`).
+
 * :class:`LocalExecutor` (the default): the tasks in this process (1 worker) or a
   ``concurrent.futures`` process pool with a bounded number of tasks in flight.
 * :class:`PoolExecutor`: a process pool someone else owns and keeps warm across runs
@@ -28,17 +33,17 @@ from __future__ import annotations
 import dataclasses
 import os
 import pickle
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
-from engine.sim.core import OrderResult, OrderTask, run_order
+from engine.sim.core import OrderGroup, OrderResult, OrderTask, run_order_group
 
-__all__ = ["DaskExecutor", "LocalExecutor", "OrderExecutor", "PoolExecutor", "Progress", "make_executor",
-           "task_payload", "warm_up"]
+__all__ = ["DaskExecutor", "GroupResults", "LocalExecutor", "OrderExecutor", "PoolExecutor", "Progress",
+           "make_executor", "task_payload", "warm_up"]
 
 #: progress(stage, fraction 0..1, message)
 Progress = Callable[[str, float, str], None]
@@ -48,6 +53,14 @@ ORDER_ARRAYS: tuple[str, ...] = ("coef", "tau_true", "tau_mismatch")
 #: OrderTask fields holding per-night arrays that every order of a run shares (broadcast once)
 NIGHT_ARRAYS: tuple[str, ...] = ("state_true", "state_mismatch", "scale_true", "scale_mismatch", "month",
                                  "delta_obs", "delta_bc", "delta_center")
+
+
+#: the results of one :class:`~engine.sim.core.OrderGroup`, in its tasks' order
+GroupResults = tuple[OrderResult, ...]
+#: a group's tag and its results
+Tagged = tuple[int, GroupResults]
+
+_R = TypeVar("_R")
 
 
 @runtime_checkable
@@ -63,13 +76,30 @@ class OrderExecutor(Protocol):
         """
         ...
 
+    def run_groups(self, groups: Iterable[OrderGroup], n: int, progress: Progress | None = None,
+                   on_result: Callable[[Tagged], None] | None = None) -> list[Tagged]:
+        """Run ``groups`` (``n`` of them): per group ``(group.tag, its tasks' results in its order)``.
 
-def _collector(n: int, progress: Progress | None, on_result: Callable[[OrderResult], None] | None
-               ) -> tuple[list[OrderResult], Callable[[OrderResult], None]]:
+        As :meth:`run`, one :func:`~engine.sim.core.run_order_group` per group: equal to
+        :func:`~engine.sim.core.run_order` on each task, the atmosphere's work done once.
+        """
+        ...
+
+
+def _singles(tasks: Iterable[OrderTask]) -> Iterator[OrderGroup]:
+    return (OrderGroup((t,)) for t in tasks)
+
+
+def _first(on_result: Callable[[OrderResult], None] | None) -> Callable[[Tagged], None] | None:
+    return None if on_result is None else (lambda tagged: on_result(tagged[1][0]))
+
+
+def _collector(n: int, progress: Progress | None, on_result: Callable[[_R], None] | None
+               ) -> tuple[list[_R], Callable[[_R], None]]:
     """The results list and ``add(r)``: append, hand to ``on_result``, report progress."""
-    results: list[OrderResult] = []
+    results: list[_R] = []
 
-    def add(r: OrderResult) -> None:
+    def add(r: _R) -> None:
         results.append(r)
         if on_result is not None:
             on_result(r)
@@ -106,37 +136,44 @@ class LocalExecutor:
 
     def run(self, tasks: Iterable[OrderTask], n: int, progress: Progress | None = None,
             on_result: Callable[[OrderResult], None] | None = None) -> list[OrderResult]:
+        return [rs[0] for _, rs in self.run_groups(_singles(tasks), n, progress, _first(on_result))]
+
+    def run_groups(self, groups: Iterable[OrderGroup], n: int, progress: Progress | None = None,
+                   on_result: Callable[[Tagged], None] | None = None) -> list[Tagged]:
+        """As :meth:`run`, one :func:`~engine.sim.core.run_order_group` per group (``n`` groups)."""
         workers = min(self.workers, os.cpu_count() or 1, max(n, 1))
         if workers <= 1:
             results, add = _collector(n, progress, on_result)
-            for t in tasks:
-                add(run_order(t))
+            for g in groups:
+                add((g.tag, run_order_group(g)))
             return results
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            return _run_on_pool(pool, workers, tasks, n, progress, on_result)
+            return _run_on_pool(pool, workers, groups, n, progress, on_result)
 
 
-def _run_on_pool(pool: Executor, workers: int, tasks: Iterable[OrderTask], n: int, progress: Progress | None,
-                 on_result: Callable[[OrderResult], None] | None) -> list[OrderResult]:
-    """``tasks`` on ``pool``, at most ``2 * workers`` in flight; results as they finish.
+def _run_on_pool(pool: Executor, workers: int, groups: Iterable[OrderGroup], n: int,
+                 progress: Progress | None, on_result: Callable[[Tagged], None] | None
+                 ) -> list[Tagged]:
+    """``groups`` on ``pool``, at most ``2 * workers`` in flight; results as they finish.
 
     Whatever stops the run (a failed task, ``progress`` or ``on_result`` raising, e.g. a
     cancellation) cancels the tasks not yet started; tasks already running finish on
     their worker and their results are dropped.
     """
     results, add = _collector(n, progress, on_result)
-    pending: set[Future[OrderResult]] = set()
+    pending: dict[Future[GroupResults], int] = {}  # each future's group tag
+
+    def collect(done: set[Future[GroupResults]]) -> None:
+        for f in done:
+            add((pending.pop(f), f.result()))
+
     try:
-        for t in tasks:
-            pending.add(pool.submit(run_order, t))
+        for g in groups:
+            pending[pool.submit(run_order_group, g)] = g.tag
             if len(pending) >= 2 * workers:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    add(f.result())
+                collect(wait(pending, return_when=FIRST_COMPLETED).done)
         while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                add(f.result())
+            collect(wait(pending, return_when=FIRST_COMPLETED).done)
     finally:
         for f in pending:
             f.cancel()
@@ -176,7 +213,12 @@ class PoolExecutor:
 
     def run(self, tasks: Iterable[OrderTask], n: int, progress: Progress | None = None,
             on_result: Callable[[OrderResult], None] | None = None) -> list[OrderResult]:
-        return _run_on_pool(self.pool, self.workers, tasks, n, progress, on_result)
+        return [rs[0] for _, rs in self.run_groups(_singles(tasks), n, progress, _first(on_result))]
+
+    def run_groups(self, groups: Iterable[OrderGroup], n: int, progress: Progress | None = None,
+                   on_result: Callable[[Tagged], None] | None = None) -> list[Tagged]:
+        """As :meth:`run`, one :func:`~engine.sim.core.run_order_group` per group (``n`` groups)."""
+        return _run_on_pool(self.pool, self.workers, groups, n, progress, on_result)
 
 
 def warm_up() -> float:
@@ -232,11 +274,14 @@ def _split(task: OrderTask, shared: dict[str, np.ndarray] | None
     return light, own, names
 
 
-def _run_split(light: OrderTask, own: dict[str, np.ndarray], shared: dict[str, np.ndarray],
-               names: tuple[str, ...]) -> OrderResult:
-    """Worker side: reassemble the task from its parts and run it."""
-    parts: dict[str, Any] = {**own, **{f: shared[f] for f in names}}
-    return run_order(dataclasses.replace(light, **parts))
+def _run_split(lights: tuple[OrderTask, ...], owns: list[dict[str, np.ndarray]],
+               shared: dict[str, np.ndarray], names: tuple[tuple[str, ...], ...]) -> GroupResults:
+    """Worker side: reassemble a group's tasks from their parts and run them."""
+    tasks = []
+    for light, own, used in zip(lights, owns, names, strict=True):
+        parts: dict[str, Any] = {**own, **{f: shared[f] for f in used}}
+        tasks.append(dataclasses.replace(light, **parts))
+    return run_order_group(OrderGroup(tuple(tasks)))
 
 
 def task_payload(task: OrderTask) -> dict[str, int]:
@@ -312,6 +357,11 @@ class DaskExecutor:
 
     def run(self, tasks: Iterable[OrderTask], n: int, progress: Progress | None = None,
             on_result: Callable[[OrderResult], None] | None = None) -> list[OrderResult]:
+        return [rs[0] for _, rs in self.run_groups(_singles(tasks), n, progress, _first(on_result))]
+
+    def run_groups(self, groups: Iterable[OrderGroup], n: int, progress: Progress | None = None,
+                   on_result: Callable[[Tagged], None] | None = None) -> list[Tagged]:
+        """As :meth:`run`; a group's own arrays are scattered as one object (arrays its tasks share, once)."""
         from dask.sizeof import sizeof
         from distributed import as_completed
 
@@ -326,29 +376,40 @@ class DaskExecutor:
         shared: dict[str, np.ndarray] | None = None
         shared_future: Any = None
         queue = as_completed()
-        in_flight = 0
-        for t in tasks:
-            light, own, names = _split(t, shared)
+        tags: dict[Any, int] = {}  # each future's group tag
+        in_flight = submitted = 0
+        for g in groups:
             if shared is None:  # the first task's per-night arrays: to every worker, once
-                shared = {f: getattr(t, f) for f in NIGHT_ARRAYS}
+                shared = {f: getattr(g.tasks[0], f) for f in NIGHT_ARRAYS}
                 shared_future = client.scatter([shared], broadcast=True, hash=False)[0]
                 payload["shared_bytes"] = sizeof(shared)
-            own_future = client.scatter([own], hash=False)[0]  # this order's arrays, once
-            queue.add(client.submit(_run_split, light, own_future, shared_future, names, pure=False))
-            # bytes counted from the arrays (dask.sizeof), not by pickling 5 MB per task again
-            light_bytes, own_bytes = len(pickle.dumps(light, protocol=5)), sizeof(own)
-            payload["tasks"] += 1
+            parts = [_split(t, shared) for t in g.tasks]
+            lights = tuple(p[0] for p in parts)
+            owns = [p[1] for p in parts]
+            own_future = client.scatter([owns], hash=False)[0]  # this order's arrays, once
+            fut = client.submit(_run_split, lights, own_future, shared_future, tuple(p[2] for p in parts),
+                                pure=False)
+            tags[fut.key] = g.tag
+            queue.add(fut)
+            # bytes counted from the arrays (dask.sizeof), not by pickling 5 MB per task again;
+            # an array two tasks of the group share (the same object) is sent and counted once
+            distinct = {id(a): a for own in owns for a in own.values()}
+            light_bytes = len(pickle.dumps(lights, protocol=5))
+            own_bytes = sum(sizeof(a) for a in distinct.values())
+            payload["tasks"] += len(g.tasks)
             payload["task_bytes"] += light_bytes
             payload["order_bytes"] += own_bytes
             payload["whole_bytes"] += light_bytes + own_bytes + sizeof(shared)
             in_flight += 1
-            if payload["tasks"] % 8 == 0:
+            submitted += 1
+            if submitted % 8 == 0:
                 limit = in_flight_limit()
             while in_flight >= limit:
-                add(next(queue).result())
+                done = next(queue)
+                add((tags.pop(done.key), done.result()))
                 in_flight -= 1
-        for fut in queue:
-            add(fut.result())
+        for done in queue:
+            add((tags.pop(done.key), done.result()))
         self.last_payload = payload
         return results
 

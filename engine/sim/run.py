@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -14,14 +15,22 @@ from scipy.ndimage import spline_filter1d
 from engine._version import __version__
 from engine.constants import C_KM_S
 from engine.sim.config import SimulationConfig
-from engine.sim.core import N_DEPTH_BINS, OrderResult, OrderTask, keep_freed_memory
+from engine.sim.core import (
+    N_DEPTH_BINS,
+    OrderGroup,
+    OrderResult,
+    OrderTask,
+    keep_freed_memory,
+    shares_atmosphere,
+)
 from engine.sim.executors import LocalExecutor, OrderExecutor
 from engine.sim.inputs import SimulationInputs, SiteTemplates, input_margin_km_s
 from engine.sim.nights import STREAMS, Nights, make_nights
 from engine.sim.orders import order_edges_nm, order_geometry, rapidity, shift_taps
 from engine.sim.result import SimulationResult
 
-__all__ = ["Progress", "assemble", "build_tasks", "order_range_nm", "run_orders", "run_simulation"]
+__all__ = ["Progress", "RunSpec", "assemble", "build_groups", "build_tasks", "order_range_nm", "run_orders",
+           "run_simulation"]
 
 #: progress(stage, fraction 0..1, message)
 Progress = Callable[[str, float, str], None]
@@ -130,6 +139,56 @@ def build_tasks(config: SimulationConfig, inputs: SimulationInputs, nights: Nigh
             noise_seed=(int(config.seed), STREAMS["noise"],
                         order_stream(float(edges[i]), float(edges[i + 1]))),
         )
+
+
+#: one run of :func:`build_groups`: a configuration, its inputs and nights, the orders to build
+RunSpec = tuple[SimulationConfig, SimulationInputs, Nights, Sequence[int]]
+
+
+def build_groups(runs: Sequence[RunSpec]) -> Iterator[tuple[OrderGroup, tuple[int, ...]]]:
+    """The tasks of several runs, the tasks of one order through one atmosphere in one group.
+
+    Yields, lazily and in wavelength order, each :class:`~engine.sim.core.OrderGroup` and,
+    per task, the position of its run in ``runs``.  Tasks of the runs' orders with equal
+    edges that read the same atmosphere (:func:`engine.sim.core.shares_atmosphere`: e.g.
+    two stars of a study, same sites, nights and methods) share a group; the others are
+    groups of one.  Runs whose inputs hold the same site templates (the study's stars,
+    :func:`engine.sim.inputs.load_inputs` shares them) give their tasks the first task's
+    optical-depth arrays, which are then compared by identity and sent once per group.
+    """
+    gens = [build_tasks(cfg, inputs, nights, orders) for cfg, inputs, nights, orders in runs]
+    heads = [next(g, None) for g in gens]
+
+    def edges(t: OrderTask) -> tuple[float, float]:
+        return t.geom.min_nm, t.geom.max_nm
+
+    while True:
+        live = [k for k, t in enumerate(heads) if t is not None]
+        if not live:
+            return
+        here = min(edges(t) for t in heads if t is not None)
+        todo = [k for k in live if edges(heads[k]) == here]  # type: ignore[arg-type]
+        while todo:
+            lead_k, lead = todo[0], heads[todo[0]]
+            assert lead is not None
+            members, rest = [(lead_k, lead)], []
+            for k in todo[1:]:
+                t = heads[k]
+                assert t is not None
+                a, b = runs[lead_k][1], runs[k][1]
+                if (a.true is b.true and a.mismatch is b.mismatch and t.species == lead.species
+                        and (t.geom.seg_start, t.geom.seg_n) == (lead.geom.seg_start, lead.geom.seg_n)):
+                    # the same slices of the same templates: the lead's arrays (compared, sent once)
+                    t = dataclasses.replace(t, tau_true=lead.tau_true, tau_mismatch=lead.tau_mismatch)
+                if shares_atmosphere(lead, t):
+                    members.append((k, t))
+                else:
+                    rest.append(k)
+            yield OrderGroup(tuple(t for _, t in members)), tuple(k for k, _ in members)
+            todo = rest
+        for k in live:
+            if edges(heads[k]) == here:  # type: ignore[arg-type]
+                heads[k] = next(gens[k], None)
 
 
 _ISSUE_TEXT = {

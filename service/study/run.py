@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import json
 import os
-import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -16,7 +15,7 @@ import numpy as np
 
 from engine.data import DataDir
 from engine.data.store import atomic_path
-from engine.sim import ResultCache, SimulationConfig, as_source, simulate, simulation_key
+from engine.sim import ResultCache, SimulationConfig, as_source, simulate_many, simulation_key
 from engine.sim.executors import OrderExecutor, PoolExecutor, make_executor
 from engine.sim.inputs import InputsSource
 from service.study.analysis_tables import analysis_document, analysis_markdown
@@ -111,15 +110,13 @@ def run_study(
                        results=results, seconds=time.perf_counter() - t0, cached=cached, analysis=analysis)
 
 
-
 @contextmanager
 def _study_executor(options: StudyOptions) -> Iterator[OrderExecutor]:
     """The executor of the stars' orders: one process pool for every star on this machine.
 
-    Its workers start before any star's thread does, so no process forks while threads
-    run, and once for the whole study instead of once per star (each loads the compiled
-    kernels once, at its first order).  A Dask scheduler (``options.scheduler``) is used
-    as it is.
+    Its workers start before the inputs are read (a small process to fork), and once for
+    the whole study (each loads the compiled kernels once, at its first order).  A Dask
+    scheduler (``options.scheduler``) is used as it is.
     """
     if options.scheduler or options.workers <= 1 or (os.cpu_count() or 1) <= 1:
         with make_executor(options.scheduler, options.workers) as executor:
@@ -134,76 +131,25 @@ def _study_executor(options: StudyOptions) -> Iterator[OrderExecutor]:
 def _simulate_stars(configs: Mapping[str, SimulationConfig], sources: Mapping[str, InputsSource],
                     cache: ResultCache, executor: OrderExecutor, workers: int,
                     report: Progress) -> dict[str, Any]:
-    """Each star's result (cached or simulated), the stars overlapping on the executor.
+    """Each star's result (cached or simulated), the stars' orders computed together.
 
-    A star's thread starts once the star before it runs its orders (or is done): its
-    inputs then share that star's site templates (the same telluric products and range,
-    :func:`engine.sim.inputs.load_inputs`), so only its stellar spectrum is read, and its
-    orders queue behind the first star's, so the workers neither wait for the next
-    star's inputs nor idle one by one on the last orders of a star.  Only a local pool
-    overlaps the stars; a Dask client is driven from one thread, star by star.  The
-    results do not depend on the overlap (each order is the same pure task).
+    :func:`engine.sim.simulate_many`: an order of both stars is one unit of work (they
+    see one atmosphere: same sites, nights and coverage), whose transmissions, their
+    convolutions and depth bins are computed once, and the second star's inputs share
+    the first one's site templates.  The results are those of each star alone, bit for
+    bit.  A failure of either star (or a progress report raising, e.g. a cancellation)
+    stops both.
     """
     stars = list(configs)
-    lock = threading.Lock()  # one star's progress line at a time
 
     def prefixed(star: str) -> Progress:
         def tell(stage: str, f: float, msg: str) -> None:
-            with lock:
-                report(f"{star} {stage}", f, msg)
+            report(f"{star} {stage}", f, msg)
         return tell
 
-    if not isinstance(executor, PoolExecutor) or len(stars) < 2:
-        return {star: simulate(configs[star], sources[star], cache=cache, workers=workers, executor=executor,
-                               progress=prefixed(star))
-                for star in stars}
-    started = {star: threading.Event() for star in stars}
-    stop = threading.Event()  # a star failed (or the study was interrupted): the others stop too
-
-    def run(k: int) -> Any:
-        star = stars[k]
-        if k > 0:
-            started[stars[k - 1]].wait()
-        if stop.is_set():
-            raise _Stopped(star)
-        tell = prefixed(star)
-
-        def progress(stage: str, f: float, msg: str) -> None:
-            if stop.is_set():
-                raise _Stopped(star)  # cancels the star's orders not yet started
-            if stage in ("orders", "cache", "assemble"):
-                started[star].set()
-            tell(stage, f, msg)
-
-        try:
-            return simulate(configs[star], sources[star], cache=cache, workers=workers, executor=executor,
-                            progress=progress)
-        except BaseException:
-            stop.set()
-            raise
-        finally:
-            started[star].set()  # done or failed: the next star's thread goes on (or stops)
-
-    with ThreadPoolExecutor(max_workers=len(stars), thread_name_prefix="study-star") as threads:
-        futures = [threads.submit(run, k) for k in range(len(stars))]
-        try:
-            out = {star: f.result() for star, f in zip(stars, futures, strict=True)}
-        except BaseException:  # the first failure, or Ctrl-C here: the other stars stop at their next order
-            stop.set()
-            wait(futures)
-            first = next((f.exception() for f in futures if f.done() and not f.cancelled()
-                          and f.exception() is not None and not isinstance(f.exception(), _Stopped)), None)
-            if first is not None:
-                raise first from None
-            raise
-        return out
-
-
-class _Stopped(RuntimeError):
-    """A star's simulation stopped because another star's failed."""
-
-    def __init__(self, star: str) -> None:
-        super().__init__(f"{star}: stopped, another star of the study failed")
+    results = simulate_many([configs[s] for s in stars], [sources[s] for s in stars], cache=cache,
+                            workers=workers, executor=executor, progress=[prefixed(s) for s in stars])
+    return dict(zip(stars, results, strict=True))
 
 
 def _write_text(path: Path, text: str) -> Path:

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from engine.sim import METHODS, SimulationConfig, analytic_inputs, make_nights, run_simulation
+from engine.sim.core import run_order_group
 from engine.sim.executors import DaskExecutor, LocalExecutor, OrderExecutor, make_executor, task_payload
-from engine.sim.run import build_tasks
+from engine.sim.run import build_groups, build_tasks
 
 CFG = SimulationConfig(min_nm=1000.0, max_nm=1024.0, n_orders=3, n_nights=20)
 
@@ -66,7 +69,26 @@ def test_dask_local_cluster_is_bit_identical_to_the_local_pool() -> None:
             seen: list[float] = []
             dask_res = run_simulation(CFG, inputs, executor=ex, progress=lambda s, f, m: seen.append(f))
             payload = ex.last_payload
+            # groups of two stars through one atmosphere: their shared depths travel once
+            flux = analytic_inputs(CFG, seed=5, star_lines_per_nm=4.0).star_flux
+            other = dataclasses.replace(inputs, star_flux=flux)
+            nights = make_nights(CFG, inputs)
+            groups = [dataclasses.replace(g, tag=10 + k) for k, (g, _) in enumerate(build_groups(
+                [(CFG, inputs, nights, [0, 2]), (CFG, other, nights, [0, 2])]))]
+            tagged = dict(ex.run_groups(groups, len(groups)))
+            pair_payload = ex.last_payload
     _assert_identical(local, dask_res)
+    assert sorted(tagged) == [10, 11]
+    for k, g in enumerate(groups):
+        assert len(g.tasks) == 2
+        for a, b in zip(tagged[10 + k], run_order_group(g), strict=True):
+            for m in ("forward_model_mismatch", "ccf_division"):
+                np.testing.assert_array_equal(a.rv_m_s[m], b.rv_m_s[m])
+            assert a.resid_sumsq.keys() == b.resid_sumsq.keys()
+    assert pair_payload["tasks"] == 4
+    # each pair's optical depths once: well below four single tasks' arrays
+    per_task = payload["order_bytes"] / CFG.n_orders
+    assert pair_payload["order_bytes"] < 0.75 * 4 * per_task
     assert seen[-2] == 1.0
     assert payload["tasks"] == CFG.n_orders
     # each order's arrays travel once, the shared nights once; the submitted tasks are light

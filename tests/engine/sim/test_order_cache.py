@@ -28,13 +28,13 @@ def source() -> FixedInputs:
 def computed(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """Indices of the orders actually computed (in this process: workers=1)."""
     calls: list[int] = []
-    real = engine.sim.executors.run_order
+    real = engine.sim.executors.run_order_group
 
-    def counting(task):  # type: ignore[no-untyped-def]
-        calls.append(task.geom.index)
-        return real(task)
+    def counting(group):  # type: ignore[no-untyped-def]
+        calls.extend(task.geom.index for task in group.tasks)
+        return real(group)
 
-    monkeypatch.setattr(engine.sim.executors, "run_order", counting)
+    monkeypatch.setattr(engine.sim.executors, "run_order_group", counting)
     return calls
 
 
@@ -96,13 +96,13 @@ def _claim_and_compute(root: str, source: FixedInputs, orders: list[int], out: m
     import engine.sim.executors as run
 
     calls: list[int] = []
-    real = run.run_order
+    real = run.run_order_group
 
-    def counting(task):  # type: ignore[no-untyped-def]
-        calls.append(task.geom.index)
-        return real(task)
+    def counting(group):  # type: ignore[no-untyped-def]
+        calls.extend(task.geom.index for task in group.tasks)
+        return real(group)
 
-    run.run_order = counting
+    run.run_order_group = counting
     simulate(CFG, source, cache=ResultCache(Path(root)), orders=orders)
     out.put(calls)
 

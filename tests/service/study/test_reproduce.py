@@ -15,6 +15,7 @@ import re
 import shutil
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -325,10 +326,9 @@ def test_study_reports_uncertainty_sensitivity_and_periodogram(study) -> None:
 # ----------------------------------------------------------------------------- workers
 
 
-def test_two_workers_overlap_the_stars_and_draw_the_same_study(study, tmp_path: Path) -> None:
-    """``workers=2``: one pool for both stars (the second starts once the first runs its
-    orders), figures drawn by two forked processes; tables and every figure's PNG are those
-    of the serial study."""
+def test_two_workers_run_the_stars_together_and_draw_the_same_study(study, tmp_path: Path) -> None:
+    """``workers=2``: one pool, each order of both stars one unit of work, figures drawn by two
+    forked processes; tables and every figure's PNG are those of the serial study."""
     out, _, extra = study
     options = R.StudyOptions(n_nights=24, min_nm=1150.0, max_nm=1250.0, workers=2)
     events: list[tuple[str, float, str]] = []
@@ -341,38 +341,39 @@ def test_two_workers_overlap_the_stars_and_draw_the_same_study(study, tmp_path: 
     for stem, path in out.figures.items():
         assert par.figures[stem].read_bytes() == path.read_bytes(), stem
     stages = [s for s, _, _ in events]
-    # G2V waits for M2V to run its orders, then starts (whether it overlaps M2V's last orders
-    # depends on the machine's timing: bench/bench_study.py measures it)
-    first_g2v = next(k for k, s in enumerate(stages) if s.startswith("G2V "))
-    assert stages.index("M2V orders") < first_g2v
-    assert sum(1 for s, f, _ in events if s == "M2V orders" and f == 1.0) == 1
-    assert sum(1 for s, f, _ in events if s == "G2V orders" and f == 1.0) == 1
+    # both stars' inputs first, then their orders arrive together (a unit holds both stars)
+    assert stages.index("G2V inputs") < stages.index("M2V orders")
+    done = [(s, f) for s, f, _ in events if s in ("M2V orders", "G2V orders") and f > 0]
+    assert [f for s, f in done if s == "M2V orders"] == [f for s, f in done if s == "G2V orders"]
+    assert sum(1 for s, f in done if f == 1.0) == 2
 
 
 def test_a_failing_star_stops_the_other(study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The first star fails at its first order: the second star (started meanwhile) stops at
-    its next progress report instead of computing its orders, and the study raises the first
-    star's error (not a 'stopped' one), with no tables written."""
+    """The first star fails at its first order: the second star stops with it instead of
+    computing its orders, and the study raises the first star's error, with no tables written."""
     import service.study.run as study_run
 
     _, _, extra = study
     options = R.StudyOptions(n_nights=24, min_nm=1150.0, max_nm=1250.0, workers=2)
-    real = study_run.simulate
+    real = study_run.simulate_many
     g2v_orders: list[float] = []
 
-    def simulate(config: SimulationConfig, source: object, **kw: object) -> object:
-        inner = kw["progress"]
+    def simulate_many(configs: list[SimulationConfig], sources: object, **kw: object) -> object:
+        inner = list(kw["progress"])  # type: ignore[call-overload]
 
-        def progress(stage: str, f: float, msg: str) -> None:
-            if config.star == "M2V" and stage == "orders" and f > 0:
-                raise ValueError("M2V: disk full")
-            inner(stage, f, msg)  # type: ignore[operator]
-            if config.star == "G2V" and stage == "orders":
-                g2v_orders.append(f)
+        def wrap(config: SimulationConfig, tell: Any) -> Any:
+            def progress(stage: str, f: float, msg: str) -> None:
+                if config.star == "M2V" and stage == "orders" and f > 0:
+                    raise ValueError("M2V: disk full")
+                tell(stage, f, msg)
+                if config.star == "G2V" and stage == "orders":
+                    g2v_orders.append(f)
+            return progress
 
-        return real(config, source, **{**kw, "progress": progress})  # type: ignore[arg-type]
+        wrapped = [wrap(c, t) for c, t in zip(configs, inner, strict=True)]
+        return real(configs, sources, **{**kw, "progress": wrapped})  # type: ignore[arg-type]
 
-    monkeypatch.setattr(study_run, "simulate", simulate)
+    monkeypatch.setattr(study_run, "simulate_many", simulate_many)
     with pytest.raises(ValueError, match="M2V: disk full"):
         R.run_study(tmp_path / "out", DataDir(tmp_path / "data"), options=options, inputs=extra["inputs"])
     assert 1.0 not in g2v_orders  # G2V did not run to its end
