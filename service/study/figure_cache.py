@@ -3,6 +3,7 @@ what they show (result keys, options, figure code)."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import multiprocessing
@@ -24,8 +25,8 @@ from service.study import analysis_figures as AF
 from service.study import figures as F
 from service.study.config import StudyOptions
 
-__all__ = ["FIGURE_CAPTIONS", "FigureStore", "NativeSpectra", "Spectrum", "spectra_from_inputs",
-           "spectra_from_products", "write_figures"]
+__all__ = ["FIGURE_CAPTIONS", "FigureStore", "NativeSpectra", "Spectrum", "drawing_figures",
+           "spectra_from_inputs", "spectra_from_products", "write_figures"]
 
 Progress = Callable[[str, float, str], None]
 
@@ -126,11 +127,43 @@ class NativeSpectra:
         self._args = (data, configs, inputs)
         self._value = (dict(spectra), telluric) if spectra is not None and telluric is not None else None
         self._notes, self._report = notes, report
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+
+    def start(self) -> None:
+        """Read the spectra in a background thread now (e.g. while the orders run).
+
+        :meth:`get` waits for it (before any figure process forks, so no thread runs
+        then).  A study whose figures are all stored reads them needlessly (~1 s on the
+        thread); one whose orders are computed needs them.
+        """
+        if self._value is None and self._thread is None:
+            self._thread = threading.Thread(target=self._load, name="native-spectra", daemon=True)
+            self._thread.start()
 
     def get(self) -> tuple[dict[str, Spectrum], Spectrum | None]:
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+            if self._error is not None:
+                raise self._error
+        if self._value is None:
+            self._report("figures", 0.0, "native spectra for figures 1-2")
+            self._load()
+            if self._error is not None:
+                raise self._error
+        assert self._value is not None
+        return self._value
+
+    def _load(self) -> None:
+        try:
+            self._read()
+        except BaseException as exc:  # handed to get() in the calling thread
+            self._error = exc
+
+    def _read(self) -> None:
         if self._value is None:
             data, configs, inputs = self._args
-            self._report("figures", 0.0, "native spectra for figures 1-2")
             try:
                 if inputs is not None:
                     first = next(iter(configs))
@@ -149,7 +182,6 @@ class NativeSpectra:
             except (ProductError, ImportError, KeyError, ValueError) as exc:
                 self._notes.append(f"Figure 1 and the spectrum panels of figure 2 were not drawn: {exc}")
                 self._value = ({}, None)
-        return self._value
 
 
 class FigureStore:
@@ -191,6 +223,21 @@ def _write_bytes(path: Path, data: bytes) -> Path:
 def write_figures(folder: Path, results: Mapping[str, Any], options: StudyOptions, native: NativeSpectra,
                    store: FigureStore, report: Progress, notes: list[str]) -> dict[str, Path]:
     """Draw (or copy from the figure store) every figure; returns stem -> PNG path."""
+    with drawing_figures(folder, results, options, native, store, report, notes) as finish:
+        return finish()
+
+
+@contextlib.contextmanager
+def drawing_figures(folder: Path, results: Mapping[str, Any], options: StudyOptions, native: NativeSpectra,
+                    store: FigureStore, report: Progress, notes: list[str]
+                    ) -> Iterator[Callable[[], dict[str, Path]]]:
+    """:func:`write_figures` in two steps: the figures start drawing on entry, ``finish()`` writes them.
+
+    With forked processes (:func:`_render_all`) the drawing runs while the caller goes
+    on (the study computes its tables meanwhile); ``finish()`` waits for the PNGs, stores
+    and writes them, and returns stem -> PNG path.  Leaving the block stops the
+    processes (figures not finished are dropped).
+    """
     jobs: list[tuple[str, Mapping[str, Any], Callable[[], Any]]] = []
 
     def fig1() -> Any:
@@ -226,18 +273,27 @@ def write_figures(folder: Path, results: Mapping[str, Any], options: StudyOption
     stored = [store.get(key) for key in keys]
     rendered = _render_all([draw for (_, _, draw), png in zip(jobs, stored, strict=True) if png is None],
                            options.figure_dpi, options.workers, native)
-    figs: dict[str, Path] = {}
-    for k, ((stem, _, _), key, png) in enumerate(zip(jobs, keys, stored, strict=True)):
-        if png is None:
-            got = next(rendered)
-            if isinstance(got, str):  # the figure could not be drawn: a note in the report
-                notes.append(got)
-                continue
-            png = got
-            store.put(key, png)
-        figs[stem] = _write_bytes(folder / f"{stem}.png", png)
-        report("figures", (k + 1) / len(jobs), stem)
-    return figs
+
+    def finish() -> dict[str, Path]:
+        figs: dict[str, Path] = {}
+        for k, ((stem, _, _), key, png) in enumerate(zip(jobs, keys, stored, strict=True)):
+            if png is None:
+                got = next(rendered)
+                if isinstance(got, str):  # the figure could not be drawn: a note in the report
+                    notes.append(got)
+                    continue
+                png = got
+                store.put(key, png)
+            figs[stem] = _write_bytes(folder / f"{stem}.png", png)
+            report("figures", (k + 1) / len(jobs), stem)
+        return figs
+
+    try:
+        yield finish
+    finally:
+        close = getattr(rendered, "close", None)
+        if close is not None:
+            close()
 
 
 #: The figures being rendered by :func:`_render_all`'s forked processes (set before they fork).
@@ -256,21 +312,44 @@ def _render_all(draws: Sequence[Callable[[], Any]], dpi: int, workers: int,
     The figures are independent matplotlib renderings (Agg) of results already in
     memory: forked processes share those results and draw in parallel; the bytes are
     the same as drawn here.  The native spectra are read first, in this process, so the
-    forks share them.  One figure, one worker, a platform without ``fork``, or a caller
-    with other threads running (a server's): drawn here, one by one.
+    forks share them.  The processes start and every figure is submitted when this is
+    called (they draw while the caller goes on); the iterator's ``close()`` stops them.
+    One figure, one worker, a platform without ``fork``, or a caller with other threads
+    running (a server's): drawn here, one by one, as the iterator is read.
     """
     workers = min(workers, len(draws), os.cpu_count() or 1)
+    if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
+        native.get()  # before the check: it joins the thread that may be reading them
     if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods() or not _safe_to_fork():
-        for k in range(len(draws)):
-            yield _render_with(draws, k, dpi)
-        return
-    native.get()
+        return (_render_with(draws, k, dpi) for k in range(len(draws)))
     _DRAWS[:] = draws
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"))
     try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork")) as pool:
-            yield from pool.map(_render, range(len(draws)), [dpi] * len(draws))
+        futures = [pool.submit(_render, k, dpi) for k in range(len(draws))]
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
     finally:
-        _DRAWS.clear()
+        _DRAWS.clear()  # the processes forked at the first submit, with their own copy
+    return _Rendered(pool, futures)
+
+
+class _Rendered(Iterator[bytes | str]):
+    """The PNGs of figures drawn by a process pool, in order; ``close()`` shuts the pool down."""
+
+    def __init__(self, pool: ProcessPoolExecutor, futures: list[Any]) -> None:
+        self._pool, self._futures, self._next = pool, futures, 0
+
+    def __next__(self) -> bytes | str:
+        if self._next >= len(self._futures):
+            self.close()
+            raise StopIteration
+        self._next += 1
+        out: bytes | str = self._futures[self._next - 1].result()
+        return out
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _safe_to_fork() -> bool:

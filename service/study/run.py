@@ -20,7 +20,7 @@ from engine.sim.executors import OrderExecutor, PoolExecutor, make_executor
 from engine.sim.inputs import InputsSource
 from service.study.analysis_tables import analysis_document, analysis_markdown
 from service.study.config import MissingDataError, StudyOptions, StudyOutput, missing_products, study_config
-from service.study.figure_cache import FigureStore, NativeSpectra, write_figures
+from service.study.figure_cache import FigureStore, NativeSpectra, drawing_figures
 from service.study.report import report_html
 from service.study.tables import _sections, section_budgets, tables_document, tables_markdown
 
@@ -77,16 +77,37 @@ def run_study(
     report = progress or (lambda stage, fraction, message: None)
     sources = {star: as_source(data if inputs is None else inputs[star]) for star in configs}
     cached = {star: cache.contains(simulation_key(cfg, sources[star])) for star, cfg in configs.items()}
+    notes: list[str] = []
+    native = NativeSpectra(data, configs, inputs, spectra, telluric, notes, report)
     with _study_executor(options) as executor:
+        if not all(cached.values()):  # their figures will be drawn: read the spectra while the orders run
+            native.start()  # (the pool's workers are forked already)
         results = _simulate_stars(configs, sources, cache, executor, options.workers, report)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    # the figures draw on forked processes while this one computes the tables
+    with drawing_figures(out / "figures", results, options, native, FigureStore(cache.root / "figures"),
+                         report, notes) as finish_figures:
+        tables, budgets, skipped, tj, tm, analysis = _tables(out, results, configs, options, report)
+        figs = finish_figures()
+    report("report", 0.0, "report.html")
+    page = report_html(tables=tables, budgets=budgets, results=results, figures=figs, data=data,
+                       options=options, skipped=skipped, notes=notes, analysis=analysis)
+    rp = _write_text(out / "report.html", page)
+    report("report", 1.0, str(rp))
+    return StudyOutput(out=out, tables=tables, tables_json=tj, tables_md=tm, figures=figs, report=rp,
+                       results=results, seconds=time.perf_counter() - t0, cached=cached, analysis=analysis)
+
+
+def _tables(out: Path, results: Mapping[str, Any], configs: Mapping[str, SimulationConfig],
+            options: StudyOptions, report: Progress) -> tuple[Any, ...]:
+    """tables.json, tables.md and analysis.json; returns (tables, budgets, skipped, paths..., analysis)."""
     report("tables", 0.0, "budgets per range")
     budgets = {star: section_budgets(res, snr_photon=options.snr_photon, snr_weights=options.snr_weights)
                for star, res in results.items()}
     tables = tables_document(budgets)
     skipped = {star: [rid for sec, ranges in _sections().items() for rid in ranges
                       if rid not in tables[star][sec]] for star in results}
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     tj = _write_text(out / "tables.json", json.dumps(tables, indent=2, allow_nan=False) + "\n")
     desc = {star: str(res.provenance.get("inputs", "")) for star, res in results.items()}
     report("tables", 0.5, "uncertainty, sensitivity, periodograms")
@@ -97,17 +118,7 @@ def run_study(
                                                           snr_weights=options.snr_weights, inputs_desc=desc)
                      + analysis_markdown(analysis, list(results)))
     report("tables", 1.0, "tables.json, tables.md, analysis.json")
-    notes: list[str] = []
-    native = NativeSpectra(data, configs, inputs, spectra, telluric, notes, report)
-    figs = write_figures(out / "figures", results, options, native, FigureStore(cache.root / "figures"),
-                          report, notes)
-    report("report", 0.0, "report.html")
-    page = report_html(tables=tables, budgets=budgets, results=results, figures=figs, data=data,
-                       options=options, skipped=skipped, notes=notes, analysis=analysis)
-    rp = _write_text(out / "report.html", page)
-    report("report", 1.0, str(rp))
-    return StudyOutput(out=out, tables=tables, tables_json=tj, tables_md=tm, figures=figs, report=rp,
-                       results=results, seconds=time.perf_counter() - t0, cached=cached, analysis=analysis)
+    return tables, budgets, skipped, tj, tm, analysis
 
 
 @contextmanager

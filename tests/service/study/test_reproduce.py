@@ -14,6 +14,7 @@ import math
 import re
 import shutil
 import subprocess
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -346,6 +347,40 @@ def test_two_workers_run_the_stars_together_and_draw_the_same_study(study, tmp_p
     done = [(s, f) for s, f, _ in events if s in ("M2V orders", "G2V orders") and f > 0]
     assert [f for s, f in done if s == "M2V orders"] == [f for s, f in done if s == "G2V orders"]
     assert sum(1 for s, f in done if f == 1.0) == 2
+
+
+def test_the_spectra_are_read_during_the_orders_and_the_figures_drawn_during_the_tables(
+        study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cold study reads the figures' native spectra on a thread while the orders run, and its
+    figure processes draw while the tables are computed; the outputs are those of the serial study."""
+    import multiprocessing
+
+    import service.study.figure_cache as fc
+    import service.study.run as study_run
+
+    out, _, extra = study
+    readers: list[str] = []
+    drawing: list[int] = []
+    real_read, real_tables = fc.NativeSpectra._read, study_run._tables
+
+    def read(self: Any) -> None:
+        readers.append(threading.current_thread().name)
+        real_read(self)
+
+    def tables(*args: Any) -> Any:
+        drawing.append(len(multiprocessing.active_children()))
+        return real_tables(*args)
+
+    monkeypatch.setattr(fc.NativeSpectra, "_read", read)
+    monkeypatch.setattr(study_run, "_tables", tables)
+    options = R.StudyOptions(n_nights=24, min_nm=1150.0, max_nm=1250.0, workers=2)
+    par = R.run_study(tmp_path / "out", DataDir(tmp_path / "data"), options=options, inputs=extra["inputs"])
+    assert readers == ["native-spectra"]  # once, on its thread
+    assert drawing == [2]  # two figure processes alive while the tables are computed
+    assert par.tables == out.tables
+    for stem, path in out.figures.items():
+        assert par.figures[stem].read_bytes() == path.read_bytes(), stem
+    assert not multiprocessing.active_children()  # the figure processes are gone
 
 
 def test_a_failing_star_stops_the_other(study, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
