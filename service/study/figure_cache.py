@@ -141,12 +141,16 @@ class NativeSpectra:
             self._thread = threading.Thread(target=self._load, name="native-spectra", daemon=True)
             self._thread.start()
 
-    def get(self) -> tuple[dict[str, Spectrum], Spectrum | None]:
+    def wait(self) -> None:
+        """Wait for the reading :meth:`start` began (if any); reads nothing itself."""
         if self._thread is not None:
             self._thread.join()
             self._thread = None
-            if self._error is not None:
-                raise self._error
+
+    def get(self) -> tuple[dict[str, Spectrum], Spectrum | None]:
+        self.wait()
+        if self._error is not None:
+            raise self._error
         if self._value is None:
             self._report("figures", 0.0, "native spectra for figures 1-2")
             self._load()
@@ -318,10 +322,10 @@ def _render_all(draws: Sequence[Callable[[], Any]], dpi: int, workers: int,
     running (a server's): drawn here, one by one, as the iterator is read.
     """
     workers = min(workers, len(draws), os.cpu_count() or 1)
-    if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
-        native.get()  # before the check: it joins the thread that may be reading them
+    native.wait()  # a thread still reading the spectra would stop the fork below
     if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods() or not _safe_to_fork():
         return (_render_with(draws, k, dpi) for k in range(len(draws)))
+    native.get()
     _DRAWS[:] = draws
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"))
     try:
