@@ -140,7 +140,7 @@ def _simulate_all(wants: list[_Want], cache: ResultCache | None, workers: int,
         runs = []
         for w, key in zip(wants, keys, strict=True):
             lo, hi = order_range_nm(w.config, w.orders)
-            inputs = _load(w, lo, hi)
+            inputs = _load(w, lo, hi, executor)
             _check_checksums(key, w.config, inputs)
             w.tell("nights", 0.0, f"{w.config.n_nights} nights")
             runs.append((w, inputs, make_nights(w.config, inputs), w.idx))
@@ -181,7 +181,7 @@ def _simulate_all(wants: list[_Want], cache: ResultCache | None, workers: int,
                     continue
                 lo, hi = order_range_nm(w.config, mine or w.idx[:1])
                 w.tell("inputs", 0.0, f"loading inputs for {len(mine)} orders ({lo:.1f}-{hi:.1f} nm)")
-                inputs = _load(w, lo, hi)
+                inputs = _load(w, lo, hi, executor)
                 _check_checksums(keys[k], w.config, inputs)
                 w.tell("nights", 0.0, f"{w.config.n_nights} nights")
                 nights = make_nights(w.config, inputs)
@@ -208,13 +208,14 @@ def _simulate_all(wants: list[_Want], cache: ResultCache | None, workers: int,
     return [w.result for w in wants if w.result is not None]
 
 
-def _load(w: _Want, lo: float, hi: float) -> SimulationInputs:
+def _load(w: _Want, lo: float, hi: float, executor: OrderExecutor | None = None) -> SimulationInputs:
     """``w.source.load`` of ``[lo, hi]``, after its ``prepare`` where the source has one: what it
     builds on first use (a new site's telluric windows, an on-demand star's segments,
     :meth:`engine.sim.inputs.products.ProductInputs.prepare`), with progress."""
     prepare = getattr(w.source, "prepare", None)
-    if prepare is not None:
-        prepare(w.config, lo, hi, progress=w.tell)
+    if prepare is not None:  # on the orders' cluster where they run on one (a Dask executor's task pool)
+        task_pool = getattr(executor, "task_pool", None)
+        prepare(w.config, lo, hi, progress=w.tell, pool=None if task_pool is None else task_pool())
     return w.source.load(w.config, min_nm=lo, max_nm=hi)
 
 

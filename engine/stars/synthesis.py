@@ -44,8 +44,8 @@ import io
 import json
 import math
 import os
-from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -59,9 +59,12 @@ from engine.stars.marcs import MarcsGrid, MarcsModel, interpolate_model
 
 __all__ = [
     "SYNTHESIS_VERSION",
+    "SegmentJob",
+    "SegmentResult",
     "SynthesisSettings",
     "SynthesisUnavailable",
     "SyntheticSpectrum",
+    "isolated_segment",
     "plan_segments",
     "prepare_sme_process",
     "segment_cache_key",
@@ -299,14 +302,61 @@ def synthesize_segment(
     return flux, cont
 
 
-def _segment_task(args: tuple[Any, ...]) -> tuple[int, int, str]:
-    model, lines, i0, i1, settings, path = args
-    grid = LogGrid(start=i0, n=i1 - i0, step=settings.synth_step)
-    flux, cont = synthesize_segment(model, lines, grid.wavelength_nm(), settings)
-    from engine.data.store import save_arrays
+@dataclass(frozen=True)
+class SegmentJob:
+    """One segment's synthesis: the atmosphere, the segment's lines and its lattice indices ``[i0, i1)``."""
 
-    save_arrays(Path(path), {"flux": flux, "continuum": cont}, {"i0": i0, "i1": i1, "n_lines": len(lines)})
-    return i0, i1, path
+    model: MarcsModel
+    lines: LineArrays
+    i0: int
+    i1: int
+    settings: SynthesisSettings
+
+    def run(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Flux and continuum (:func:`synthesize_segment`) in the calling, SME-prepared process."""
+        grid = LogGrid(start=self.i0, n=self.i1 - self.i0, step=self.settings.synth_step)
+        return synthesize_segment(self.model, self.lines, grid.wavelength_nm(), self.settings)
+
+
+#: one segment's result: its lattice indices, flux and continuum
+SegmentResult = tuple[int, int, NDArray[np.float64], NDArray[np.float64]]
+
+
+def _segment_task(job: SegmentJob) -> SegmentResult:
+    """A segment in a worker of the local pool (prepared by :func:`prepare_sme_process`)."""
+    flux, cont = job.run()
+    return job.i0, job.i1, flux, cont
+
+
+def isolated_segment(job: SegmentJob) -> SegmentResult:
+    """A segment in a fresh Python process of its own (the task a Dask cluster runs).
+
+    SME needs process state (``HOME``, the working directory: :func:`prepare_sme_process`)
+    that must never enter a Dask worker, which runs other tasks and threads; so the
+    worker runs ``python -m engine.stars.segment_process`` on the pickled job in a private
+    temporary folder (SME's home included) and reads the arrays back.  The worker needs
+    no data directory: the job carries the atmosphere and the lines.
+
+    Raises
+    ------
+    RuntimeError
+        The segment's process failed (its last output in the message).
+    """
+    import pickle
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="telluric-rv-segment-") as tmp:
+        src, dst = Path(tmp) / "job.pickle", Path(tmp) / "segment.npz"
+        src.write_bytes(pickle.dumps(job, protocol=pickle.HIGHEST_PROTOCOL))
+        proc = subprocess.run([sys.executable, "-m", "engine.stars.segment_process", str(src), str(dst)],
+                              capture_output=True, text=True, check=False)
+        if proc.returncode != 0 or not dst.exists():
+            raise RuntimeError(f"segment {job.i0}-{job.i1}: its synthesis process exited with "
+                               f"{proc.returncode}: {(proc.stderr or proc.stdout)[-2000:]}")
+        with np.load(dst) as arrays:
+            return job.i0, job.i1, np.array(arrays["flux"]), np.array(arrays["continuum"])
 
 
 def synthesize(
@@ -325,6 +375,7 @@ def synthesize(
     workers: int = 2,
     progress: Progress | None = None,
     lines_cache_dir: Path | None = None,
+    pool: Executor | None = None,
 ) -> SyntheticSpectrum:
     """Synthesise ``[min_nm, max_nm]`` (vacuum) for (Teff, log g, [M/H]), resumably.
 
@@ -370,8 +421,9 @@ def synthesize(
     if todo:
         step = settings.synth_step
         blocks = _segment_lines(todo, linemake_dir, settings, pins or {}, lines_cache_dir)
-        tasks = [(model, blocks[(i0, i1)], i0, i1, settings, str(paths[(i0, i1)])) for i0, i1 in todo]
-        _run_segments(tasks, len(segments) - len(todo), len(segments), step, workers, sme_home, report)
+        jobs = [SegmentJob(model, blocks[(i0, i1)], i0, i1, settings) for i0, i1 in todo]
+        _run_segments(jobs, paths, len(segments) - len(todo), len(segments), step,
+                      _LocalPool(workers, sme_home) if pool is None else _Given(pool), report)
     from engine.data.store import load_arrays
 
     flux_parts, cont_parts = [], []
@@ -390,15 +442,44 @@ def synthesize(
                              continuum=np.concatenate(cont_parts), meta=meta)
 
 
-def _run_segments(tasks: list[tuple[Any, ...]], done: int, total: int, step: float, workers: int,
-                  sme_home: Path, report: Progress) -> None:
-    """Synthesise ``tasks`` in a pool of SME processes, the heaviest (most lines) first."""
-    tasks.sort(key=lambda t: -len(t[1]))  # for a balanced pool
-    with ProcessPoolExecutor(max_workers=max(1, workers), initializer=prepare_sme_process,
-                             initargs=(str(sme_home),)) as pool:
-        futures = [pool.submit(_segment_task, t) for t in tasks]
+@dataclass(frozen=True)
+class _LocalPool:
+    """A pool of ``workers`` SME processes on this machine, each prepared once."""
+
+    workers: int
+    sme_home: Path
+
+    @contextlib.contextmanager
+    def open(self) -> Iterator[tuple[Executor, Callable[[SegmentJob], SegmentResult]]]:
+        with ProcessPoolExecutor(max_workers=max(1, self.workers), initializer=prepare_sme_process,
+                                 initargs=(str(self.sme_home),)) as pool:
+            yield pool, _segment_task
+
+
+@dataclass(frozen=True)
+class _Given:
+    """The caller's executor (a Dask cluster's): each segment in a process of its own."""
+
+    pool: Executor
+
+    @contextlib.contextmanager
+    def open(self) -> Iterator[tuple[Executor, Callable[[SegmentJob], SegmentResult]]]:
+        yield self.pool, isolated_segment
+
+
+def _run_segments(jobs: list[SegmentJob], paths: Mapping[tuple[int, int], Path], done: int, total: int,
+                  step: float, where: _LocalPool | _Given, report: Progress) -> None:
+    """Synthesise ``jobs``, the heaviest (most lines) first, each written to its path as it arrives."""
+    from engine.data.store import save_arrays
+
+    jobs = sorted(jobs, key=lambda j: -len(j.lines))  # for a balanced pool
+    n_lines = {(j.i0, j.i1): len(j.lines) for j in jobs}
+    with where.open() as (pool, task):
+        futures = [pool.submit(task, j) for j in jobs]
         for fut in as_completed(futures):
-            i0, i1, _ = fut.result()
+            i0, i1, flux, cont = fut.result()
+            save_arrays(paths[(i0, i1)], {"flux": flux, "continuum": cont},
+                        {"i0": i0, "i1": i1, "n_lines": n_lines[(i0, i1)]})
             done += 1
             lo, hi = math.exp(i0 * step), math.exp(i1 * step)
             report(done / total, f"segment {done}/{total} ({lo:.1f}-{hi:.1f} nm)")

@@ -26,7 +26,7 @@ class PreparingInputs(AnalyticInputs):
     marker_dir: str = ""
 
     def prepare(self, config: SimulationConfig, min_nm: float, max_nm: float, *,
-                progress: Callable[[str, float, str], None] | None = None) -> list[str]:
+                progress: Callable[[str, float, str], None] | None = None, pool: object = None) -> list[str]:
         if progress is not None:
             progress("site-products", 0.5, f"building {config.site}")
         path = Path(self.marker_dir) / f"{len(list(Path(self.marker_dir).iterdir()))}.json"

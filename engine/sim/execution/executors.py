@@ -315,6 +315,16 @@ class DaskExecutor(_Executing):
                 self._own_client = True
         return self._client
 
+    def task_pool(self) -> Executor:
+        """The cluster as a :class:`concurrent.futures.Executor` (``Client.get_executor``).
+
+        What a simulation builds on first use runs there, next to the orders: an
+        on-demand star's synthesis segments, one task each
+        (:func:`engine.stars.synthesis.isolated_segment`).
+        """
+        pool: Executor = self.client.get_executor(pure=False)
+        return pool
+
     def close(self) -> None:
         """Disconnect the client (and close the cluster this executor started)."""
         if self._client is not None and self._own_client:

@@ -6,7 +6,7 @@ import os
 import threading
 import weakref
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -118,16 +118,20 @@ def _on_demand(config: SimulationConfig) -> bool:
 
 
 def prepare_star(config: SimulationConfig, data: DataDir, min_nm: float, max_nm: float, *,
-                 progress: Callable[[float, str], None] | None = None) -> None:
+                 progress: Callable[[float, str], None] | None = None, pool: Executor | None = None) -> None:
     """Synthesise the missing segments of an on-demand star that ``load_inputs(config, data,
-    min_nm=min_nm, max_nm=max_nm)`` reads, reporting ``star: segment i/n``; else nothing."""
+    min_nm=min_nm, max_nm=max_nm)`` reads, reporting ``star: segment i/n``; else nothing.
+
+    ``pool``: where the segments run (a Dask cluster's executor: one task each,
+    :func:`engine.stars.synthesis.isolated_segment`); None, this machine's processes.
+    """
     if not _on_demand(config):
         return
     from engine.stars.ondemand import synthesize_segments
     from engine.stars.presets import get_star
 
     lo, hi = _with_margin(config, min_nm, max_nm)
-    synthesize_segments(data, get_star(config.star), lo, hi, progress=progress)
+    synthesize_segments(data, get_star(config.star), lo, hi, progress=progress, pool=pool)
 
 
 def prepare_inputs(config: SimulationConfig, data: DataDir, *,
@@ -286,17 +290,19 @@ class ProductInputs:
         return load_inputs(config, self.data, min_nm=min_nm, max_nm=max_nm)
 
     def prepare(self, config: SimulationConfig, min_nm: float, max_nm: float, *,
-                progress: Callable[[str, float, str], None] | None = None) -> list[str]:
+                progress: Callable[[str, float, str], None] | None = None,
+                pool: Executor | None = None) -> list[str]:
         """Build what :meth:`load` of ``[min_nm, max_nm]`` reads that is built on first use.
 
         A new site's telluric windows over the configuration's coverage
         (:func:`prepare_inputs`, stage ``site-products``) and an on-demand star's
-        segments over the range (:func:`prepare_star`, stage ``star``).  Returns the ids
-        of the site products built now.
+        segments over the range (:func:`prepare_star`, stage ``star``; on ``pool`` when
+        given, e.g. the Dask cluster that runs the orders).  Returns the ids of the site
+        products built now.
         """
         built = prepare_inputs(config, self.data, progress=progress, jobs=min(2, os.cpu_count() or 1))
         prepare_star(config, self.data, min_nm, max_nm,
-                     progress=None if progress is None else (lambda f, m: progress("star", f, m)))
+                     progress=None if progress is None else (lambda f, m: progress("star", f, m)), pool=pool)
         return built
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -130,11 +131,12 @@ class StarFromProducts:
         return sums
 
     def prepare(self, config: SimulationConfig, min_nm: float, max_nm: float, *,
-                progress: Callable[[str, float, str], None] | None = None) -> list[str]:
+                progress: Callable[[str, float, str], None] | None = None,
+                pool: Executor | None = None) -> list[str]:
         """``base.prepare`` where ``base`` builds what it reads on first use (a new site's windows,
         an on-demand star's segments), else nothing."""
         prepare = getattr(self.base, "prepare", None)
-        return [] if prepare is None else list(prepare(config, min_nm, max_nm, progress=progress))
+        return [] if prepare is None else list(prepare(config, min_nm, max_nm, progress=progress, pool=pool))
 
     def load(self, config: SimulationConfig, *, min_nm: float | None = None,
              max_nm: float | None = None) -> SimulationInputs:
