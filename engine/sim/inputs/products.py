@@ -31,8 +31,8 @@ from engine.sim.inputs.types import (
 from engine.stars.uploads import UPLOAD_DIR, get_upload, is_upload, upload_spectrum
 
 __all__ = [
-    "ProductInputs", "as_source", "data_checksums", "load_inputs", "prepare_inputs", "prepare_star",
-    "required_products",
+    "ProductInputs", "as_source", "data_checksums", "load_inputs", "on_demand_products", "prepare_inputs",
+    "prepare_star", "required_products",
 ]
 
 
@@ -41,9 +41,10 @@ def _site_window(config: SimulationConfig) -> tuple[float, float]:
     return _with_margin(config, config.min_nm, config.max_nm)
 
 
-def _on_demand_products(config: SimulationConfig) -> list[Product]:
-    """Products built when first used: the windows of sites built per window and the GDAS PWV of
-    a true site that takes its PWV from GDAS (:mod:`engine.atmosphere.windows`)."""
+def on_demand_products(config: SimulationConfig) -> list[Product]:
+    """The products of :func:`required_products` that a simulation's ``prepare`` builds when first
+    used: the windows of sites built per window and the GDAS PWV of a site that takes its PWV
+    from GDAS (:mod:`engine.atmosphere.windows`).  The others come from ``telluric-rv data build``."""
     from engine.atmosphere.climate_products import site_pwv_product
     from engine.atmosphere.sites import get_site
     from engine.atmosphere.windows import is_windowed, window_products
@@ -73,7 +74,7 @@ def required_products(config: SimulationConfig) -> list[Product]:
         pwv_ids.add(f"sites/{config.mismatch_site}_pwv")
     fixed = [p for p in all_products() if p.id == star or p.id in pwv_ids
              or (p.group not in ("stars", "phoenix", "sites") and set(p.id.split("/")) & tokens)]
-    return fixed + [p for p in _on_demand_products(config) if p.id not in {q.id for q in fixed}]
+    return fixed + [p for p in on_demand_products(config) if p.id not in {q.id for q in fixed}]
 
 
 def data_checksums(config: SimulationConfig, data: DataDir) -> dict[str, str]:
@@ -90,7 +91,7 @@ def data_checksums(config: SimulationConfig, data: DataDir) -> dict[str, str]:
     from engine.atmosphere.products import route_checksums
     from engine.data.products import product_status, resolve_product
 
-    on_demand = {p.id: p for p in _on_demand_products(config)}
+    on_demand = {p.id: p for p in on_demand_products(config)}
     out: dict[str, str] = {}
     if is_upload(config.star):  # content-addressed: the full sha256 of its normalised arrays
         out[f"{UPLOAD_DIR}/{config.star}"] = get_upload(data, config.star).sha256
