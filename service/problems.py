@@ -40,6 +40,7 @@ __all__ = [
     "PROBLEM_BASE",
     "ApiProblem",
     "cancelled_problem",
+    "data_missing_problem",
     "field_errors",
     "install_problem_handlers",
     "internal_problem",
@@ -113,6 +114,38 @@ def star_source_problem(exc: Exception, *, star: str, base_url: str, retry_after
                           headers={"Retry-After": str(retry_after_s)},
                           errors=[{"field": "star_source", "message": message}], retry_after_s=retry_after_s)
     return invalid_field("star_source", f"PHOENIX cannot provide {star} here: {exc}")
+
+
+def data_missing_problem(products: Sequence[Mapping[str, str]], *, retry_after_s: int,
+                         context: str = "this budget") -> ApiProblem:
+    """503 ``data-missing``: data products a request reads that are not built and that no job builds.
+
+    Parameters
+    ----------
+    products : sequence of mapping
+        ``{id, group, state, build}`` per product (:meth:`service.readiness.ProductNeed.document`).
+    retry_after_s : int
+        The ``Retry-After`` (a product being built by ``data build`` appears meanwhile).
+    context : str
+        What reads them (``this budget``, ``grid point 3 {...}``).
+
+    The detail names the products (the first six) and each group's build command; the
+    ``missing`` extension lists ``id (state)``, ``products`` the entries themselves.
+    """
+    ids = [p["id"] for p in products]
+    shown = ", ".join(ids[:6]) + (f" and {len(ids) - 6} more" if len(ids) > 6 else "")
+    commands = " and ".join(f"`{c}`" for c in dict.fromkeys(p["build"] for p in products))
+    return ApiProblem(
+        503,
+        "data-missing",
+        "Data products missing",
+        f"{context} reads data products that are not built and that no job builds on demand: {shown}; "
+        f"run {commands} on the server",
+        headers={"Retry-After": str(retry_after_s)},
+        missing=[f"{p['id']} ({p['state']})" for p in products],
+        products=[dict(p) for p in products],
+        retry_after_s=retry_after_s,
+    )
 
 
 def problem_response(problem: ApiProblem, instance: str | None) -> JSONResponse:
@@ -297,13 +330,14 @@ def problem_for_exception(exc: BaseException) -> dict[str, Any]:
     if isinstance(exc, JobTimedOut):
         return timed_out_problem(exc.limit_s).body(None)
     if isinstance(exc, JobFailure):
-        if exc.kind == "data-missing":
+        if exc.kind == "data-missing":  # naming the product, or the source a product built on demand lacks
+            named = {k: exc.extra[k] for k in ("product", "source") if exc.extra.get(k)} or {"product": None}
             return ApiProblem(
                 503,
                 "data-missing",
                 "Data products missing",
                 f"{exc.message}; run `telluric-rv data build` on the server",
-                product=exc.extra.get("product"),
+                **named,
             ).body(None)
         if exc.kind == "cache-unwritable":
             return ApiProblem(

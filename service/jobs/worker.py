@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from engine.data import ProductError
+from engine.data import ChecksumError, FetchError, ProductError
 from engine.sim import InputsSource, ResultCache, SimulationConfig, simulate
 from engine.sim.execution.executors import make_executor
 from service.jobs.errors import JobCancelled, JobFailure, JobTimedOut
@@ -84,6 +84,10 @@ def compute_simulation(task: SimulationTask) -> str:
         raise
     except ProductError as exc:
         raise JobFailure("data-missing", str(exc), {"product": exc.product_id}) from None
+    except (FetchError, ChecksumError) as exc:  # a product built on demand lacks a source it cannot fetch
+        source = exc.source.id if isinstance(exc, FetchError) else exc.path.name
+        raise JobFailure("data-missing", "a data product built on demand needs a source: "
+                         f"{str(exc).rstrip('.')}", {"source": source}) from None
     except OSError as exc:
         if exc.errno not in _UNWRITABLE:
             raise JobFailure("internal", repr(exc), {"traceback": traceback.format_exc()}) from None
