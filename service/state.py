@@ -2,7 +2,8 @@
 
 Holds the data directory, the engine's result cache, the job store and manager, an
 in-memory LRU of decoded results and of serialised budgets (a cached budget is
-answered without touching the disk), and the readiness of the data products.
+answered without touching the disk), and the readiness of the data products
+(:mod:`service.readiness`: checked per request plan).
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from fastapi.concurrency import run_in_threadpool
 
 from api_schemas import BudgetRequest
 from engine.data import DataDir
-from engine.data.products import Product
 from engine.sim import (
     InputsSource,
     ProductInputs,
@@ -29,7 +29,6 @@ from engine.sim import (
     SimulationResult,
     simulation_key,
 )
-from engine.sim.inputs.products import required_products
 from engine.sim.inputs.stars import DEFAULT_STAR_SOURCE, StarFromProducts, ensure_star
 from engine.sim.simulate import assembled_result, cached_result
 from engine.stars.phoenix import PhoenixError
@@ -47,7 +46,8 @@ from service.jobs import (
     simulation_of,
     work_key,
 )
-from service.problems import problem_for_exception, star_source_problem
+from service.problems import data_missing_problem, problem_for_exception, star_source_problem
+from service.readiness import Readiness
 
 __all__ = ["Readiness", "ServiceState"]
 
@@ -82,63 +82,6 @@ class _LRU:
             self._items.move_to_end(key)
             while len(self._items) > self._size:
                 self._items.popitem(last=False)
-
-
-class Readiness:
-    """Whether the data products a default simulation needs are built (re-checked every few s).
-
-    With supplied inputs (another source than the products) it is always ready.
-    """
-
-    def __init__(self, data: DataDir, *, supplied_inputs: bool, recheck_s: float = 5.0) -> None:
-        self._data = data
-        self._supplied = supplied_inputs
-        self._recheck_s = recheck_s
-        self._checked = -1e9
-        self._missing: list[str] = []
-        self._checksums: dict[str, str] = {}
-        self._lock = threading.Lock()
-
-    @staticmethod
-    def required_products() -> list[Product]:
-        """The products a default simulation reads (the engine's rule)."""
-        return required_products(SimulationConfig())
-
-    def _check(self) -> None:
-        from engine.data import product_status
-
-        missing, sums = [], {}
-        for product in self.required_products():
-            st = product_status(product, self._data)
-            if st["state"] != "built":
-                missing.append(f"{product.id} ({st['state']})")
-            elif st.get("sha256"):
-                sums[product.id] = str(st["sha256"])
-        self._missing, self._checksums = missing, sums
-
-    def refresh(self, force: bool = False) -> None:
-        with self._lock:
-            now = time.monotonic()
-            if force or (self._missing and now - self._checked > self._recheck_s) or self._checked < 0:
-                self._check()
-                self._checked = now
-
-    @property
-    def ready(self) -> bool:
-        if self._supplied:
-            return True
-        self.refresh()
-        return not self._missing
-
-    @property
-    def missing(self) -> list[str]:
-        self.refresh()
-        return [] if self._supplied else list(self._missing)
-
-    @property
-    def checksums(self) -> dict[str, str]:
-        self.refresh()
-        return dict(self._checksums)
 
 
 class ServiceState:
@@ -270,6 +213,22 @@ class ServiceState:
             key = await run_in_threadpool(simulation_key, plan.config, self.source)
             self._keys.put(plan.config, (key, now))
         return key, await self.budget(key, plan)
+
+    def check_products(self, plan: BudgetPlan, context: str = "this budget") -> None:
+        """Raise the 503 ``data-missing`` problem when the plan reads a product that is not built
+        and that no job builds on demand (:meth:`service.readiness.Readiness.missing`; blocking:
+        reads sidecars, memoised per product).
+
+        Raises
+        ------
+        service.problems.ApiProblem
+            503 with ``Retry-After``, naming each product and the ``telluric-rv data build``
+            command of its group.
+        """
+        missing = self.readiness.missing(plan.config)
+        if missing:
+            raise data_missing_problem([n.document() for n in missing], context=context,
+                                       retry_after_s=self.settings.ready_retry_after_s)
 
     def prepare_star(self, config: SimulationConfig) -> None:
         """Build (download, once) the star product of a non-default ``star_source`` (blocking).

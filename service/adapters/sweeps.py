@@ -148,7 +148,7 @@ async def start_sweep(svc: Any, request: SweepRequest) -> dict[str, Any]:
     """Plan every point, submit the ones not cached; returns the stored sweep document.
 
     ``svc`` is the :class:`service.state.ServiceState` (``plan``, ``lookup``, ``submit``,
-    ``readiness``, ``data``).
+    ``check_products``, ``data``).
     """
     points = expand(request)
     plans = []
@@ -169,14 +169,8 @@ async def start_sweep(svc: Any, request: SweepRequest) -> dict[str, Any]:
                      "simulation_id": key, "job_id": None, "n_orders": plan.config.n_orders})
         if body is None:
             pending.append((i, key, plan))
-    if pending and not svc.readiness.ready:
-        retry = svc.settings.ready_retry_after_s
-        raise ApiProblem(
-            503, "data-missing", "Data products missing",
-            f"{len(pending)} grid points are not cached and the data products are not built; "
-            "run `telluric-rv data build` on the server",
-            headers={"Retry-After": str(retry)}, missing=svc.readiness.missing, retry_after_s=retry,
-        )
+    for i, _, plan in pending:  # refused whole when a point reads a product no job builds
+        await run_in_threadpool(svc.check_products, plan, f"grid point {i} {points[i][0]}")
     # admitted whole or refused whole: no point of a refused sweep is queued (module notes)
     try:
         records = (await run_in_threadpool(svc.submit_many, [(key, plan) for _, key, plan in pending])

@@ -12,7 +12,7 @@ from api_schemas import BudgetRequest, BudgetResponse, JobOut
 from service.adapters.budget_table import ECSV_MEDIA_TYPE, budget_ecsv, prefers_ecsv
 from service.deps import StateDep
 from service.jobs import QueueFull
-from service.problems import ApiProblem, queue_full_problem
+from service.problems import queue_full_problem
 from service.routers._common import problem_responses
 from service.routers.jobs import job_out
 
@@ -42,7 +42,11 @@ async def create_budget(
     fmt: Annotated[str | None, Query(alias="format", pattern="^(json|ecsv)$",
                                      description="json or ecsv (overrides Accept)")] = None,
 ) -> Response:
-    """Budget per range and method; 200 when the simulation is cached, else 202 with a job to follow."""
+    """Budget per range and method; 200 when the simulation is cached, else 202 with a job to follow.
+
+    An uncached budget that reads a data product that is not built and that no job builds
+    on demand is a 503 naming it (docs/operations.md, "Readiness").
+    """
     plan = svc.plan(body)
     key, cached = await svc.lookup(plan)
     if cached is not None:
@@ -51,18 +55,8 @@ async def create_budget(
             text = await run_in_threadpool(budget_ecsv, response, body.model_dump(mode="json"))
             return Response(text, media_type=f"{ECSV_MEDIA_TYPE}; charset=utf-8", headers={"X-Cache": "hit"})
         return Response(cached, media_type="application/json", headers={"X-Cache": "hit"})
-    if not svc.readiness.ready:
-        retry = svc.settings.ready_retry_after_s
-        raise ApiProblem(
-            503,
-            "data-missing",
-            "Data products missing",
-            "this simulation is not cached and its data products are not built; "
-            "run `telluric-rv data build` on the server",
-            headers={"Retry-After": str(retry)},
-            missing=svc.readiness.missing,
-            retry_after_s=retry,
-        )
+    # per request: 503 only for a product this plan reads that no job builds (service.readiness)
+    await run_in_threadpool(svc.check_products, plan)
     try:
         record = await run_in_threadpool(svc.submit, key, plan)
     except QueueFull as exc:

@@ -22,11 +22,19 @@ async def healthz() -> dict[str, str]:
     return {"status": "ok", "engine_version": __version__}
 
 
-@router.get("/readyz", summary="Readiness: data products built, job store answers",
+@router.get("/readyz", summary="Readiness: the job store answers and the simulation cache is writable",
             responses=problem_responses(503))
 def readyz(svc: StateDep) -> dict[str, Any]:
-    """200 when the data products a default simulation needs are built and the job store
-    answers, else 503 + Retry-After."""
+    """200 when the job store answers and the simulation cache can be written, else 503 +
+    Retry-After.
+
+    Data products are not required: each budget is admitted or refused by the products its
+    own plan reads (docs/operations.md, "Readiness").  The body lists every registered
+    product's state (``products``), whether the default configuration's products are built
+    (``default_configuration``) and what jobs build on demand (``on_demand``).
+    """
+    from service.readiness import ON_DEMAND
+
     retry = svc.settings.ready_retry_after_s
     store_problem = svc.store_problem()
     if store_problem is not None:
@@ -39,15 +47,15 @@ def readyz(svc: StateDep) -> dict[str, Any]:
             headers={"Retry-After": str(retry)},
             retry_after_s=retry,
         )
-    missing = svc.readiness.missing
-    if missing:
+    cache_problem = svc.readiness.cache_problem(svc.cache_root)
+    if cache_problem is not None:
         raise ApiProblem(
             503,
-            "not-ready",
-            "Data products missing",
-            f"{len(missing)} data product(s) not built; run `telluric-rv data build`",
+            "cache-unwritable",
+            "Simulation cache not writable",
+            f"the simulation cache {cache_problem}; make the data directory's cache/simulations folder "
+            "writable by the server's user (not a read-only mount)",
             headers={"Retry-After": str(retry)},
-            missing=missing,
             retry_after_s=retry,
         )
     return {
@@ -56,4 +64,7 @@ def readyz(svc: StateDep) -> dict[str, Any]:
         # started and warm (engine imported, kernels loaded): the first job pays no start-up
         "warm": svc.jobs.warm,
         "workers": {"jobs": svc.jobs.workers, "orders_per_job": svc.jobs.order_workers},
+        "products": svc.readiness.products(),
+        "default_configuration": svc.readiness.default_configuration(),
+        "on_demand": list(ON_DEMAND),
     }

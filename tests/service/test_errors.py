@@ -192,7 +192,7 @@ def test_unexpected_errors_are_a_generic_500_without_internals(
     assert body["incident"] in caplog.text and "secret internal detail" in caplog.text
 
 
-def test_not_ready_without_data_products(tmp_path: Path) -> None:
+def test_without_data_products_only_the_budgets_reading_them_are_503(tmp_path: Path) -> None:
     from engine.data import all_products
     from service.app import create_app
     from service.config import ServiceSettings
@@ -201,11 +201,13 @@ def test_not_ready_without_data_products(tmp_path: Path) -> None:
         pytest.skip("no data products registered yet")
     with TestClient(create_app(ServiceSettings(data_root=tmp_path / "empty"))) as c:
         assert c.get("/healthz").status_code == 200
-        body = _problem(c.get("/readyz"), 503)
-        assert "telluric-rv data build" in body["detail"] and body["missing"]
+        ready = c.get("/readyz")  # ready for the budgets that read no missing product (per request)
+        assert ready.status_code == 200 and ready.json()["products"]["stars/M2V"] == "missing"
+        assert ready.json()["default_configuration"]["ready"] is False
         r = c.post("/v1/budgets", json=small())
         body = _problem(r, 503)
-        assert int(r.headers["retry-after"]) > 0 and "telluric-rv data build" in body["detail"]
+        assert int(r.headers["retry-after"]) > 0 and "telluric-rv data build --only stars" in body["detail"]
+        assert "stars/M2V (missing)" in body["missing"]
 
 
 def test_ready_with_supplied_inputs(api: Any) -> None:
