@@ -101,6 +101,10 @@ def test_a_read_only_simulation_cache_fails_the_job_with_a_problem_naming_it(
             problem = done["problem"]
             assert problem["status"] == 503 and problem["type"].endswith("/cache-unwritable"), problem
             assert str(cache) in problem["detail"] and "Read-only file system" in problem["detail"]
+            with server.client() as c:  # the probe says so too (without the path)
+                ready = c.get("/readyz")
+            assert ready.status_code == 503 and ready.json()["type"].endswith("/cache-unwritable"), ready.text
+            assert "cache/simulations" in ready.json()["detail"] and str(cache) not in ready.text
         finally:
             shutdown(server)
     finally:
