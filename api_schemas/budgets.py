@@ -230,13 +230,19 @@ class StarUpload(StrictModel):
     Used as given unless ``vsini_km_s`` > 0 (then the presets' rotation kernel, limb
     darkening 0.6).  An unknown id, a spectrum not covering the budget's coverage (plus
     the velocity margin and v sin i) or sampled coarser than two samples per resolution
-    element at ``resolving_power`` is a 422 naming ``star.upload``.
+    element at ``resolving_power`` is a 422 naming ``star.upload``.  An ``exposure`` needs
+    ``teff_k`` (the upload is continuum-normalised: its flux says nothing of the SED), a
+    422 naming ``star.teff_k`` without it.
     """
 
     upload: str = Field(pattern=r"^upload-[0-9a-f]{12}$", description="the id POST /v1/stars answered "
                         "(upload-<12 hex digits>)", examples=["upload-3f1c0a9b2e7d"])
     vsini_km_s: float = Field(default=0.0, ge=0.0, le=60.0, description="rotation applied to the uploaded "
                               "spectrum, km/s (Gray 2005 kernel, limb darkening 0.6); 0: used as given")
+    teff_k: float | None = Field(default=None, ge=2000.0, le=50000.0, description="effective temperature, "
+                                 "K, of the blackbody that shapes the star's SED in an exposure's photon "
+                                 "counts (from the magnitude's band to each order); needed with exposure, "
+                                 "not used otherwise", examples=[3500.0])
 
 
 def _star_kind(value: Any) -> str:

@@ -191,7 +191,7 @@ class ServiceState:
         hit = self._plans.get(canon)
         if hit is None:
             hit = plan_budget(request, self.limits)
-            check_upload_star(hit.config, self.data)  # an uploaded star: stored, covering, sampled
+            check_upload_star(hit, self.data)  # an uploaded star: stored, covering, sampled, its Teff
             self._plans.put(canon, hit)
         return hit  # type: ignore[no-any-return]
 

@@ -34,10 +34,10 @@ from engine.sim import SimulationConfig, SimulationResult
 from engine.sim.budgets import finite_or_none
 from engine.sim.setup.orders import RangeHoldsNoOrder, orders_needed
 from engine.sim.setup.ranges import WavelengthRange
-from engine.stars.presets import StarParameterError, get_star, star_id
+from engine.stars.presets import StarParameterError, star_id
 from engine.stars.uploads import upload_star_id
 from service.adapters.plan import BudgetPlan, InvalidRequest
-from service.adapters.precision import attach_precision
+from service.adapters.precision import attach_precision, exposure_teff_k
 from service.config import Limits
 
 __all__ = [
@@ -228,7 +228,8 @@ def with_instrument(request: BudgetRequest) -> BudgetRequest:
 def exposure_snr(result: SimulationResult, plan: BudgetPlan) -> NDArray[np.float64] | None:
     """SNR per pixel of each order under the request's exposure (``engine.trade.exposure``), or None.
 
-    The star's spectral shape is a blackbody of the preset's Teff.
+    The star's spectral shape is a blackbody of its Teff (:func:`~service.adapters.precision.exposure_teff_k`:
+    the preset's, the parameters', or the ``teff_k`` given with an uploaded star).
     """
     spec = plan.request.exposure
     if spec is None:
@@ -237,32 +238,46 @@ def exposure_snr(result: SimulationResult, plan: BudgetPlan) -> NDArray[np.float
 
     cfg = result.config
     return snr_per_order(Exposure(**spec.model_dump()), result.order_center_nm, cfg.resolving_power,
-                         cfg.sampling_px_per_resel, get_star(cfg.star).teff_k)
+                         cfg.sampling_px_per_resel, exposure_teff_k(plan))
 
 
 def _check_upload_request(request: BudgetRequest) -> None:
-    """An uploaded star has its own spectrum and no stellar parameters: no other
-    ``star_source``, and no ``exposure`` (its blackbody Teff is a preset's parameter)."""
+    """An uploaded star is its own spectrum: no other ``star_source``."""
     if not isinstance(request.star, StarUpload):
         return
     if request.star_source.value != "synthesis":
         raise InvalidRequest("star_source", "an uploaded star is its own spectrum; leave star_source at "
                              "'synthesis' (its default)")
-    if request.exposure is not None:
-        raise InvalidRequest("exposure", "an exposure's photon counts need the star's Teff and an uploaded "
-                             "star has none; give snr instead, or a preset or a star by parameters")
 
 
-def check_upload_star(config: SimulationConfig, data: DataDir) -> None:
-    """A 422 naming ``star.upload`` unless the configuration's uploaded star (if any) exists in
-    ``data``, covers the range the simulation reads and is sampled finely enough for its R."""
+def check_upload_star(plan: BudgetPlan, data: DataDir) -> None:
+    """A 422 unless the plan's uploaded star (if any) can be used as the request asks.
+
+    Naming ``star.upload`` unless it exists in ``data``, covers the range the simulation
+    reads and is sampled finely enough for its R; naming ``star.teff_k`` when the request
+    has an ``exposure`` but no ``teff_k``: the photon counts scale the magnitude from its
+    band to each order by a blackbody of the star's Teff, and an upload is stored
+    continuum-normalised, so its flux carries no SED (the message gives the Teff of the
+    continuum fitted at upload, a guide when the uploaded fluxes kept their SED).
+    """
     from engine.sim.inputs.stars import check_upload_config
-    from engine.stars.uploads import UploadUseError
+    from engine.stars.uploads import UploadUseError, get_upload
 
     try:
-        check_upload_config(config, data)
+        check_upload_config(plan.config, data)
     except UploadUseError as exc:
         raise InvalidRequest("star.upload", str(exc)) from exc
+    star = plan.request.star
+    if isinstance(star, StarUpload) and plan.request.exposure is not None and star.teff_k is None:
+        fitted = get_upload(data, star.upload).continuum_teff_k
+        raise InvalidRequest(
+            "star.teff_k",
+            "an exposure's photon counts carry the magnitude from its band to each order along a blackbody "
+            "of the star's Teff, and an uploaded spectrum is continuum-normalised (its SED is gone): give "
+            f"the star's effective temperature, {{\"upload\": \"{star.upload}\", \"teff_k\": ...}} (K); "
+            f"the continuum fitted at upload is a {fitted:.0f} K blackbody, a guide only if the uploaded "
+            "fluxes kept their SED; or drop exposure and give snr_photon",
+        )
 
 
 def plan_budget(request: BudgetRequest, limits: Limits | None = None) -> BudgetPlan:

@@ -46,7 +46,7 @@ class BudgetPlan:
 
     @property
     def budget_key(self) -> tuple[Any, ...]:
-        """Identity of the reduction (given the simulation): ranges, SNRs, methods."""
+        """Identity of the reduction (given the simulation): ranges, SNRs, methods, exposure, star Teff."""
         return (
             tuple((r.id, r.min_nm, r.max_nm) for r in self.ranges),
             self.request.snr_photon,
@@ -55,4 +55,5 @@ class BudgetPlan:
             None if self.request.uncertainty is None else self.request.uncertainty.model_dump_json(),
             self.request.exposure.model_dump_json() if self.request.exposure is not None else None,
             self.request.target_precision_m_s,
+            getattr(self.request.star, "teff_k", None),  # an upload's exposure Teff: not in the sim key
         )

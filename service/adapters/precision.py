@@ -20,7 +20,26 @@ from engine.trade.exposure import Exposure, electrons_per_pixel
 from engine.trade.precision import PrecisionAnswer, PrecisionError, precision_answer
 from service.adapters.plan import BudgetPlan, InvalidRequest
 
-__all__ = ["attach_precision", "precision_out"]
+__all__ = ["attach_precision", "exposure_teff_k", "precision_out"]
+
+
+def exposure_teff_k(plan: BudgetPlan) -> float:
+    """The temperature of the blackbody that shapes the star's SED in the exposure's photon counts.
+
+    A preset's or a star by parameters' own Teff; for an uploaded star (continuum-normalised,
+    its flux carries no SED) the ``teff_k`` given with it, which
+    :func:`service.adapters.budgets.check_upload_star` requires whenever there is an exposure.
+    """
+    from api_schemas import StarUpload
+    from engine.stars.presets import get_star
+
+    star = plan.request.star
+    if isinstance(star, StarUpload):
+        if star.teff_k is None:
+            raise InvalidRequest("star.teff_k", "an exposure needs the uploaded star's Teff: give "
+                                 "star.teff_k (K)")
+        return float(star.teff_k)
+    return float(get_star(plan.config.star).teff_k)
 
 
 def precision_out(a: PrecisionAnswer, method: str, range_name: str) -> PrecisionOut:
@@ -47,8 +66,6 @@ def attach_precision(result: SimulationResult, plan: BudgetPlan,
     InvalidRequest
         On ``target_precision_m_s`` when the exposure-time solve finds no root.
     """
-    from engine.stars.presets import get_star
-
     target = plan.request.target_precision_m_s
     assert target is not None
     cfg = result.config
@@ -56,7 +73,7 @@ def attach_precision(result: SimulationResult, plan: BudgetPlan,
     exposure = None if spec is None else Exposure(**spec.model_dump())
     electrons = None if exposure is None else electrons_per_pixel(
         exposure, result.order_center_nm, cfg.resolving_power, cfg.sampling_px_per_resel,
-        get_star(cfg.star).teff_k)  # a preset or a star by parameters (uploads take no exposure)
+        exposure_teff_k(plan))
     sigma1 = np.asarray(result.photon_sigma_snr1_m_s, dtype=np.float64)
     out: list[RangeBudgetOut] = []
     for row, wr in zip(ranges, plan.ranges, strict=True):

@@ -61,8 +61,13 @@ def selection_out(result: SimulationResult, sel: OrderSelection, snr: float | No
 
 
 def run_selection(result: SimulationResult, method: str, range_spec: str | None, snr: float,
-                  exposure: dict[str, Any] | None = None) -> OrderSelectionOut:
-    """Validate, select (``engine.trade.selection.select_orders``), convert (InvalidRequest names a field)."""
+                  exposure: dict[str, Any] | None = None, teff_k: float | None = None) -> OrderSelectionOut:
+    """Validate, select (``engine.trade.selection.select_orders``), convert (InvalidRequest names a field).
+
+    With ``exposure``, the photon model's SED is a blackbody of the star's Teff: the
+    preset's, or ``teff_k`` for an uploaded star (required there, refused for the others,
+    whose Teff is their own).
+    """
     from engine.sim.result import BudgetError
     from engine.sim.setup.ranges import WavelengthRange, resolve_range
     from engine.stars.presets import get_star
@@ -82,10 +87,13 @@ def run_selection(result: SimulationResult, method: str, range_spec: str | None,
         except ValueError as exc:
             raise InvalidRequest("range", str(exc)) from exc
     snr_arg: Any = snr
+    if teff_k is not None and not is_upload(cfg.star):
+        raise InvalidRequest("teff_k", f"{cfg.star} has its own Teff; teff_k is for an uploaded star only")
     if exposure:
-        if is_upload(cfg.star):
-            raise InvalidRequest("exposure", "an exposure's photon counts need the star's Teff and an "
-                                 "uploaded star has none; give snr instead")
+        if is_upload(cfg.star) and teff_k is None:
+            raise InvalidRequest("teff_k", "an exposure's photon counts carry the magnitude to each order "
+                                 "along a blackbody of the star's Teff, and an uploaded spectrum is "
+                                 "continuum-normalised: give teff_k (K), or snr instead of magnitude")
         try:
             e = Exposure(**exposure)
         except ExposureError as exc:
@@ -93,7 +101,7 @@ def run_selection(result: SimulationResult, method: str, range_spec: str | None,
         except TypeError as exc:
             raise InvalidRequest("exposure", str(exc)) from exc
         snr_arg = snr_per_order(e, result.order_center_nm, cfg.resolving_power, cfg.sampling_px_per_resel,
-                                get_star(cfg.star).teff_k)
+                                float(teff_k) if teff_k is not None else get_star(cfg.star).teff_k)
     try:
         sel = select_orders(result, method, wr, snr_arg)
     except BudgetError as exc:

@@ -52,11 +52,11 @@ SnrQ = Annotated[
 
 
 def _selection(svc: StateDep, simulation_id: str, method: str, range_spec: str | None, snr: float,
-               exposure: dict[str, Any] | None) -> OrderSelectionOut:
+               exposure: dict[str, Any] | None, teff_k: float | None = None) -> OrderSelectionOut:
     result = svc.result(simulation_id) if svc.has_result(simulation_id) else None
     if result is None:
         raise not_found("simulation", simulation_id, "simulation ids come from budgets and jobs")
-    return run_selection(result, method, range_spec, snr, exposure)
+    return run_selection(result, method, range_spec, snr, exposure, teff_k)
 
 
 def _exposure(magnitude: float | None, band: str, aperture_m: float, throughput: float, exposure_s: float,
@@ -77,6 +77,9 @@ class _Q:
     throughput = Annotated[float, Query(gt=0, le=1, description="total efficiency")]
     exposure = Annotated[float, Query(gt=0, le=1e6, description="exposure time, s")]
     read_noise = Annotated[float, Query(ge=0, le=1000, description="read noise, e- per pixel")]
+    teff = Annotated[float | None, Query(ge=2000, le=50000, description="an uploaded star's Teff, K: the "
+                                                                          "blackbody SED of the photon model "
+                                                                          "(needed with magnitude)")]
 
 
 @router.get(
@@ -89,13 +92,14 @@ async def order_selection(
     simulation_id: str, svc: StateDep, method: _Q.method, range: _Q.range = None, snr: SnrQ = 400.0,
     magnitude: _Q.magnitude = None, band: _Q.band = "V", aperture_m: _Q.aperture = 4.0,
     throughput: _Q.throughput = 0.1, exposure_s: _Q.exposure = 600.0, read_noise_e: _Q.read_noise = 0.0,
+    teff_k: _Q.teff = None,
 ) -> Response:
     """Chosen and dropped orders, error before and after, each dropped order's cost.
 
     See docs/trade_studies.md for the objective and the optimiser.
     """
     exp = _exposure(magnitude, band, aperture_m, throughput, exposure_s, read_noise_e)
-    out = await run_in_threadpool(_selection, svc, simulation_id, method, range, snr, exp)
+    out = await run_in_threadpool(_selection, svc, simulation_id, method, range, snr, exp, teff_k)
     return Response(out.model_dump_json(), media_type="application/json")
 
 
@@ -108,10 +112,11 @@ async def order_selection_png(
     simulation_id: str, svc: StateDep, method: _Q.method, range: _Q.range = None, snr: SnrQ = 400.0,
     magnitude: _Q.magnitude = None, band: _Q.band = "V", aperture_m: _Q.aperture = 4.0,
     throughput: _Q.throughput = 0.1, exposure_s: _Q.exposure = 600.0, read_noise_e: _Q.read_noise = 0.0,
+    teff_k: _Q.teff = None,
 ) -> Response:
     from service.figures.trade import order_selection_figure
 
     exp = _exposure(magnitude, band, aperture_m, throughput, exposure_s, read_noise_e)
-    out = await run_in_threadpool(_selection, svc, simulation_id, method, range, snr, exp)
+    out = await run_in_threadpool(_selection, svc, simulation_id, method, range, snr, exp, teff_k)
     png = await run_in_threadpool(order_selection_figure, out.model_dump(mode="json"))
     return Response(png, media_type="image/png")

@@ -220,13 +220,53 @@ def test_budget_of_an_uploaded_star(url: str) -> None:
     assert unspun.json()["simulation_id"] == b.json()["simulation_id"]  # v sin i 0: the upload as given
     # the rotation washes out the 3 km/s lines: less RV information, a higher photon limit
     assert spun.json()["ranges"][0]["photon_limited_m_s"] > pb
-    # an exposure needs a Teff, which an upload has not: 422s, in the budget and in the order selection
+    # an exposure needs a Teff, which a normalised upload has not: 422s naming where to give it
     r = httpx.post(f"{url}/v1/budgets", json={**BODY, "star": {"upload": deep["id"]},
                                               "exposure": {"magnitude": 8.0}}, timeout=30.0)
-    assert _fields(r) == ["exposure"]
+    assert _fields(r) == ["star.teff_k"]
     sel = httpx.get(f"{url}/v1/simulations/{b.json()['simulation_id']}/order-selection",
                     params={"method": "ccf_division", "magnitude": 8.0}, timeout=30.0)
-    assert _fields(sel) == ["exposure"]
+    assert _fields(sel) == ["teff_k"]
+
+
+def test_an_exposure_of_an_uploaded_star_takes_its_teff(url: str) -> None:
+    up = _created(_arrays(url, *spectrum(depth=0.6)))
+    exposure = {"magnitude": 8.0, "band": "V", "aperture_m": 4.0, "throughput": 0.1, "exposure_s": 600.0}
+    star = {"upload": up["id"]}
+    without = httpx.post(f"{url}/v1/budgets", json={**BODY, "star": star, "exposure": exposure}, timeout=30.0)
+    assert _fields(without) == ["star.teff_k"]
+    message = without.json()["errors"][0]["message"]
+    assert f'"upload": "{up["id"]}", "teff_k"' in message and "K blackbody" in message  # how, and a guide
+    for bad in (100.0, 1e6):
+        r = httpx.post(f"{url}/v1/budgets", json={**BODY, "star": {"upload": up["id"], "teff_k": bad},
+                                                  "exposure": exposure}, timeout=30.0)
+        assert _fields(r) == ["star.teff_k"]
+    cool = _budget(url, {**BODY, "star": {"upload": up["id"], "teff_k": 3500.0}, "exposure": exposure})
+    hot = _budget(url, {**BODY, "star": {"upload": up["id"], "teff_k": 9000.0}, "exposure": exposure})
+    assert cool.status_code == hot.status_code == 200, (cool.text, hot.text)
+    assert cool.json()["simulation_id"] == hot.json()["simulation_id"]  # one spectrum: one simulation
+    # at the same V magnitude a cool star gives more photons at 1050 nm: a lower photon limit
+    p_cool = cool.json()["ranges"][0]["photon_limited_m_s"]
+    p_hot = hot.json()["ranges"][0]["photon_limited_m_s"]
+    assert 0 < p_cool < p_hot
+    # the inverse question: the exposure time that reaches a target, with the upload's Teff
+    target = _budget(url, {**BODY, "star": {"upload": up["id"], "teff_k": 3500.0}, "exposure": exposure,
+                           "target_precision_m_s": 50.0})
+    assert target.status_code == 200, target.text
+    answer = target.json()["ranges"][0]["methods"]["ccf_division"]["for_target"]
+    assert answer["target_m_s"] == 50.0
+    assert answer["reachable"], answer
+    # photon-limited (no read noise): sigma ~ 1/sqrt(t), so t = 600 s (p(600 s) / photon term)^2
+    assert answer["exposure_s"] == pytest.approx(600.0 * (p_cool / answer["photon_m_s"]) ** 2, rel=1e-3)
+    # the order selection of the upload's simulation takes the Teff as a query parameter
+    sid = cool.json()["simulation_id"]
+    sel = httpx.get(f"{url}/v1/simulations/{sid}/order-selection",
+                    params={"method": "ccf_division", "magnitude": 8.0, "teff_k": 3500.0}, timeout=30.0)
+    assert sel.status_code == 200, sel.text
+    preset = _budget(url, {**BODY, "star": "M2V"}).json()["simulation_id"]
+    sel = httpx.get(f"{url}/v1/simulations/{preset}/order-selection",
+                    params={"method": "ccf_division", "magnitude": 8.0, "teff_k": 3500.0}, timeout=30.0)
+    assert _fields(sel) == ["teff_k"]  # a preset's Teff is its own
 
 
 def test_budget_refusals_name_star_upload(url: str) -> None:
