@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from types import TracebackType
 from typing import Any
 
@@ -25,6 +26,7 @@ from api_schemas import (
     SimulationOut,
     SiteOut,
     StarOut,
+    StarUploadOut,
     SweepOut,
     ValidationOut,
     WavelengthRangeOut,
@@ -42,6 +44,7 @@ from client._base import (
     parse,
     parse_budget_or_job,
     sweep_finished,
+    upload_request,
 )
 from client._errors import JobTimeout
 
@@ -95,6 +98,45 @@ class AsyncTelluricRVClient:
     async def stars(self) -> list[StarOut]:
         return parse(await self._http.get("/v1/stars"), list[StarOut])
 
+    async def upload_star(
+        self,
+        path: str | os.PathLike[str] | None = None,
+        *,
+        wavelength: Sequence[float] | None = None,
+        flux: Sequence[float] | None = None,
+        wavelength_unit: str,
+        frame: str,
+        name: str | None = None,
+    ) -> str:
+        """Upload a stellar spectrum (``POST /v1/stars``); its content-addressed id, ``upload-<sha12>``.
+
+        Give a file (``path``: ``.fits``, ``.ecsv`` or ``.csv``) or the arrays ``wavelength`` and
+        ``flux``, with the wavelengths' ``wavelength_unit`` (``nm``, ``Angstrom``, ``um``) and
+        ``frame`` (``vacuum`` or ``air``), both stated, never guessed.  The same spectrum gives
+        the same id.  Use it as ``star={"upload": id}`` (``"vsini_km_s"`` to rotate it,
+        ``"teff_k"`` for an ``exposure``) in :meth:`budget` and :meth:`sweep`.
+
+        Raises
+        ------
+        client.ApiError
+            The server refused it: 422 naming ``file``, ``wavelength``, ``flux``,
+            ``wavelength_unit`` or ``frame``; 413 above its upload limit.
+        TypeError, OSError, pydantic.ValidationError
+            Before sending (:func:`client._base.upload_request`).
+
+        Examples
+        --------
+        >>> sid = c.upload_star("template.csv", wavelength_unit="nm", frame="vacuum")  # doctest: +SKIP
+        >>> c.budget(star={"upload": sid}, coverage={"min_nm": 1040, "max_nm": 1060, "n_orders": 2})
+        """
+        parts = upload_request(path, wavelength, flux, wavelength_unit=wavelength_unit, frame=frame,
+                               name=name)
+        return parse(await self._http.post("/v1/stars", **parts), StarUploadOut).id
+
+    async def uploaded_star(self, star_id: str) -> StarUploadOut:
+        """The stored description of an upload (``GET /v1/stars/{id}``): range, sampling, sha256."""
+        return parse(await self._http.get(f"/v1/stars/{star_id}"), StarUploadOut)
+
     async def sites(self) -> list[SiteOut]:
         return parse(await self._http.get("/v1/sites"), list[SiteOut])
 
@@ -105,8 +147,9 @@ class AsyncTelluricRVClient:
         return parse(await self._http.get("/healthz"), dict[str, Any])
 
     async def ready(self) -> bool:
-        """True when ``/readyz`` answers 200 (data products built)."""
-        return await self._http.get("/readyz").status_code == 200
+        """True when ``/readyz`` answers 200 (the job store and the cache answer; budgets are admitted
+        or refused by the products each reads)."""
+        return (await self._http.get("/readyz")).status_code == 200
 
     # budgets and jobs
     async def submit_budget(

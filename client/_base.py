@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import os
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 import httpx
 from pydantic import BaseModel, TypeAdapter
 
-from api_schemas import BudgetRequest, BudgetResponse, JobOut, Problem
+from api_schemas import BudgetRequest, BudgetResponse, JobOut, Problem, StarUploadIn, StarUploadOut
 from client._errors import ApiError, JobFailed
 
 __all__ = ["DEFAULT_URL", "Progress", "analysis_params", "as_request", "as_sweep", "check", "parse",
-           "parse_budget_or_job", "sweep_finished"]
+           "parse_budget_or_job", "sweep_finished", "upload_request"]
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 
@@ -22,14 +24,79 @@ Progress = Callable[[str, float, str], None]
 M = TypeVar("M")
 
 
+def _star(value: Any) -> Any:
+    """A star field: a stored upload (:class:`~api_schemas.StarUploadOut`) becomes ``{"upload": id}``."""
+    return {"upload": value.id} if isinstance(value, StarUploadOut) else value
+
+
 def as_request(request: BudgetRequest | Mapping[str, Any] | None, fields: Mapping[str, Any]) -> BudgetRequest:
-    """A validated request from a model, a mapping and/or keyword fields (validated locally first)."""
+    """A validated request from a model, a mapping and/or keyword fields (validated locally first).
+
+    The star may be a preset id, ``{teff_k, logg, m_h, ...}``, ``{"upload": id, ...}`` (the id
+    :meth:`~client.TelluricRVClient.upload_star` answered) or the :class:`~api_schemas.StarUploadOut`
+    of an upload.
+    """
     base: dict[str, Any] = {}
     if isinstance(request, BudgetRequest):
         base = request.model_dump(exclude_unset=True)
     elif request is not None:
         base = dict(request)
-    return BudgetRequest.model_validate({**base, **fields})
+    body = {**base, **fields}
+    if "star" in body:
+        body["star"] = _star(body["star"])
+    return BudgetRequest.model_validate(body)
+
+
+def upload_request(
+    path: str | os.PathLike[str] | None,
+    wavelength: Sequence[float] | None,
+    flux: Sequence[float] | None,
+    *,
+    wavelength_unit: str,
+    frame: str,
+    name: str | None,
+) -> dict[str, Any]:
+    """The httpx keyword arguments of ``POST /v1/stars``: a multipart file, or a JSON body of arrays.
+
+    Parameters
+    ----------
+    path : str or path-like, optional
+        A ``.fits`` (``.fit``, ``.fts``, ``.fits.gz``), ``.ecsv`` or ``.csv`` spectrum; the
+        server reads its type from the name's ending.
+    wavelength, flux : sequence of float, optional
+        The spectrum as arrays (lists, tuples, numpy arrays), strictly increasing
+        wavelengths, fluxes finite and > 0 (validated locally, :class:`~api_schemas.StarUploadIn`).
+    wavelength_unit : str
+        An astropy length unit (``nm``, ``Angstrom``, ``um``).
+    frame : str
+        ``vacuum`` or ``air`` (converted to vacuum by the server, Morton 2000).
+    name : str, optional
+        A label (default: the file name, or ``upload``).
+
+    Raises
+    ------
+    TypeError
+        Neither or both of ``path`` and the arrays given, or only one array.
+    OSError
+        The file cannot be read.
+    pydantic.ValidationError
+        Arrays, unit or frame that the API would refuse (a 422), found before sending.
+    """
+    arrays = (wavelength is not None, flux is not None)
+    if path is not None and any(arrays):
+        raise TypeError("give a spectrum file path or wavelength and flux arrays, not both")
+    if path is None:
+        if not all(arrays):
+            raise TypeError("give a spectrum file path, or both wavelength and flux (a flux per wavelength)")
+        assert wavelength is not None and flux is not None
+        body = StarUploadIn.model_validate({
+            "wavelength": [float(w) for w in wavelength], "flux": [float(f) for f in flux],
+            "wavelength_unit": wavelength_unit, "frame": frame, "name": name,
+        })
+        return {"json": body.model_dump(mode="json", exclude_none=True)}
+    file = Path(path)
+    form = {"wavelength_unit": wavelength_unit, "frame": frame, **({"name": name} if name else {})}
+    return {"files": {"file": (file.name, file.read_bytes())}, "data": form}
 
 
 def check(response: httpx.Response) -> httpx.Response:
@@ -101,7 +168,12 @@ def as_sweep(base: BudgetRequest | Mapping[str, Any] | None, axes: Mapping[str, 
         b = base.model_dump(mode="json", exclude_unset=True)
     else:
         b = dict(base or {})
-    req = SweepRequest.model_validate({"base": b, "axes": dict(axes)})
+    if "star" in b:
+        b["star"] = _star(b["star"])
+    grid = dict(axes)
+    if grid.get("star") is not None:
+        grid["star"] = [_star(v) for v in grid["star"]]
+    req = SweepRequest.model_validate({"base": b, "axes": grid})
     return req.model_dump(mode="json", exclude_unset=True)
 
 
