@@ -167,7 +167,8 @@ def test_segments_on_a_dask_cluster_equal_the_local_pool_and_leave_the_workers_a
         messages: list[str] = []
         with get_task_stream(client) as stream:
             dask = synthesize(s.teff_k, s.logg, s.mh, 2294.0, 2294.6, cache_dir=data.root / "dask",
-                              pool=client.get_executor(pure=False), progress=lambda f, m: messages.append(m), **kw)
+                              pool=client.get_executor(pure=False),
+                              progress=lambda f, m: messages.append(m), **kw)
         tasks = [t for t in stream.data if str(t["key"]).startswith("isolated_segment")]
         assert len(tasks) == dask.meta["n_segments"]  # one cluster task per segment
         assert client.run(lambda: (os.getcwd(), os.environ.get("HOME"))) == before  # SME ran elsewhere
