@@ -16,7 +16,7 @@ import gzip
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,7 +28,10 @@ from engine.constants import C_KM_S
 from engine.data.layout import DataDir
 from engine.grid import LogGrid
 
-__all__ = ["FitResult", "fit_model", "line_offsets_km_s", "read_fts_csv", "read_ipac"]
+__all__ = [
+    "FitResult", "FtsBandFit", "FtsComparison", "TapasFit", "TapasKFit", "fit_model", "line_offsets_km_s",
+    "read_fts_csv", "read_ipac",
+]
 
 
 def _open_text(path: Path) -> list[str]:
@@ -242,7 +245,62 @@ def _water_dominated(
     return th > fraction * (th + td)
 
 
-def tapas_paranal_1175(data: DataDir, path: Path, *, line_sources: Any = None) -> dict[str, Any]:
+class TapasFit(TypedDict):
+    """:func:`tapas_paranal_1175`: the PWV fit to the TAPAS spectrum and its line offsets."""
+
+    fit: FitResult
+    grid: LogGrid
+    #: the IPAC header's keywords
+    header: dict[str, str]
+    pwv_mm: float
+    header_pwv_mm: float
+    rms: float
+    median_offset_km_s: float
+    n_lines: int
+
+
+class TapasKFit(TypedDict):
+    """:func:`tapas_paranal_k`: the fits of PWV alone and of PWV with the dry airmass."""
+
+    fit_pwv: FitResult
+    fit_pwv_dry: FitResult
+    grid: LogGrid
+    header: dict[str, str]
+    pwv_mm: float
+    header_pwv_mm: float
+    rms_pwv_only: float
+    rms_pwv_dry: float
+    dry_airmass: float
+    airmass: float
+    median_offset_km_s: float
+    n_lines: int
+
+
+class FtsBandFit(TypedDict):
+    """One band of :func:`kitt_peak_fts`."""
+
+    fit: FitResult
+    grid: LogGrid
+    rms: float
+    offsets_km_s: NDArray[np.float64]
+    median_offset_km_s: float
+    n_lines: int
+    water_scale: float
+    dry_airmass: float
+
+
+class FtsComparison(TypedDict):
+    """:func:`kitt_peak_fts`: per band (``H``, ``K``), and K's offset after H's zero-point."""
+
+    bands: dict[str, FtsBandFit]
+    zero_point_km_s: float
+    K_offset_after_H_zero_point_km_s: float
+
+
+def tapas_paranal_1175(
+    data: DataDir, path: Path, *,
+    line_sources: Mapping[str, tuple[tuple[str, str, float, float, str], ...]] | None = None,
+) -> TapasFit:
     """TAPAS Paranal 1175-1202 nm: header P, T, VMRs, airmass; fit only PWV; R = 100k.
 
     The file is barycentric-corrected (``\\barydone=YES``, ``\\baryvcor``): wavelengths are
@@ -296,7 +354,7 @@ def tapas_paranal_1175(data: DataDir, path: Path, *, line_sources: Any = None) -
 
 def tapas_paranal_k(
     data: DataDir, path: Path, *, band_nm: tuple[float, float] = (2000.0, 2400.0)
-) -> dict[str, Any]:
+) -> TapasKFit:
     """TAPAS Paranal 2000-2500 nm (air wavelengths, converted): fit PWV, then PWV and the dry airmass."""
     from engine.atmosphere.frames import air_to_vacuum_nm, undo_barycentric
     from engine.atmosphere.synthesis import AtmosphereSpec, synthesize
@@ -357,7 +415,7 @@ FTS_BANDS: dict[str, tuple[float, float]] = {"H": (1500.0, 1780.0), "K": (2000.0
 def kitt_peak_fts(
     data: DataDir, path: Path, *, month: int = 1, resolving_power: float = 600_000.0,
     knots_per_nm: float = 0.2,
-) -> dict[str, Any]:
+) -> FtsComparison:
     """Kitt Peak FTS atlas: per band, fit airmass x PWV (water scale), the dry airmass and a continuum.
 
     Line positions: parabolic centres of isolated, water-dominated lines (>= 95 % of
@@ -368,7 +426,7 @@ def kitt_peak_fts(
     from engine.atmosphere.synthesis import AtmosphereSpec, synthesize
 
     wl_all, fl_all = read_fts_csv(path)
-    out: dict[str, Any] = {"bands": {}}
+    bands: dict[str, FtsBandFit] = {}
     for band, (a, b) in FTS_BANDS.items():
         m = (wl_all > a) & (wl_all < b)
         wl, fl = wl_all[m], fl_all[m]
@@ -386,7 +444,7 @@ def kitt_peak_fts(
         )
         cand = _water_dominated(grid, tau, wl, fit.params)
         off = line_offsets_km_s(wl, fit.observed, fit.model, candidates=cand)
-        out["bands"][band] = {
+        bands[band] = {
             "fit": fit,
             "grid": grid,
             "rms": fit.rms,
@@ -396,10 +454,9 @@ def kitt_peak_fts(
             "water_scale": fit.params["water"],
             "dry_airmass": fit.params["dry"],
         }
-    zp = out["bands"]["H"]["median_offset_km_s"]
-    out["zero_point_km_s"] = zp
-    out["K_offset_after_H_zero_point_km_s"] = float(np.median(out["bands"]["K"]["offsets_km_s"] - zp))
-    return out
+    zp = bands["H"]["median_offset_km_s"]
+    return {"bands": bands, "zero_point_km_s": zp,
+            "K_offset_after_H_zero_point_km_s": float(np.median(bands["K"]["offsets_km_s"] - zp))}
 
 
 MODTRAN_BANDS_NM: tuple[tuple[float, float], ...] = (

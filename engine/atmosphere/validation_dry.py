@@ -27,21 +27,23 @@ References: Smette et al. 2015, A&A 576, A77 (molecfit); Villanueva et al. 2018,
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import NotRequired, TypedDict
 
 import numpy as np
 
 from engine.atmosphere.validation_optical import (
     OpticalBand,
+    ScaledModel,
     equivalent_width_nm,
     fit_scale_and_resolution,
     gaussian_line_profiles,
     model_at_scale,
     read_molecfit_fits,
 )
+from engine.data.layout import DataDir
 from engine.grid import LogGrid
 
-__all__ = ["N2O_BANDS", "molecfit_n2o", "read_molecfit_observation"]
+__all__ = ["N2O_BANDS", "MolecfitN2O", "N2oBandFit", "molecfit_n2o", "read_molecfit_observation"]
 
 #: the N2O bands of the comparison (vacuum nm): the 2.11 and 2.26 um bands (6 and 9 % deep)
 N2O_BANDS: tuple[OpticalBand, ...] = (
@@ -71,8 +73,36 @@ def read_molecfit_observation(path: Path) -> dict[str, float]:
     return out
 
 
-def molecfit_n2o(data: Any, path: Path, *, site: str = "kitt_peak", month: int = 1,
-                 bands: tuple[OpticalBand, ...] = N2O_BANDS, pad_nm: float = 1.0) -> dict[str, Any]:
+class N2oBandFit(TypedDict):
+    """One band of :func:`molecfit_n2o`."""
+
+    scale: float
+    scale_over_expected: float
+    resolving_power: float
+    rms: float
+    correlation: float
+    n_lines: int
+    offset_km_s: float
+    offset_sd_km_s: float
+    fwhm_ratio: float
+    ew_ref_nm: float
+    ew_model_nm: float
+    ew_matched_nm: float
+    ew_ratio_matched: float
+
+
+class MolecfitN2O(TypedDict):
+    """:func:`molecfit_n2o`: the observation, the engine's surface pressure, per band."""
+
+    observation: dict[str, float]
+    bands: dict[str, N2oBandFit]
+    #: with a band at least
+    surface_pressure_hpa: NotRequired[float]
+    expected_scale: NotRequired[float]
+
+
+def molecfit_n2o(data: DataDir, path: Path, *, site: str = "kitt_peak", month: int = 1,
+                 bands: tuple[OpticalBand, ...] = N2O_BANDS, pad_nm: float = 1.0) -> MolecfitN2O:
     """Each N2O band: the product's synthesis (PSG route) fitted to the molecfit reference.
 
     Returns
@@ -90,7 +120,7 @@ def molecfit_n2o(data: Any, path: Path, *, site: str = "kitt_peak", month: int =
 
     wave, flux = read_molecfit_fits(path)
     obs = read_molecfit_observation(path)
-    out: dict[str, Any] = {"observation": obs, "bands": {}}
+    out: MolecfitN2O = {"observation": obs, "bands": {}}
     for b in bands:
         sel = (wave > b.min_nm) & (wave < b.max_nm)
         wl, ref = wave[sel], flux[sel]
@@ -102,7 +132,7 @@ def molecfit_n2o(data: Any, path: Path, *, site: str = "kitt_peak", month: int =
         fit = fit_scale_and_resolution(grid, tau[b.species], wl, ref)
         model = fit["fit"].model
         prof = gaussian_line_profiles(wl, ref, model)
-        res = {"grid": grid, "tau": tau[b.species], "wavelength_nm": wl,
+        res: ScaledModel = {"grid": grid, "tau": tau[b.species], "wavelength_nm": wl,
                "resolving_power": fit["resolving_power"]}
         ew_ref = equivalent_width_nm(wl, ref)
         ew_matched = equivalent_width_nm(wl, model_at_scale(res, expected))

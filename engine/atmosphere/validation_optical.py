@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,14 +40,20 @@ from scipy.optimize import curve_fit, minimize_scalar
 from scipy.signal import find_peaks
 
 from engine.atmosphere.lsf import FWHM_PER_SIGMA, convolve_resolving_power
-from engine.atmosphere.validation import fit_model, line_offsets_km_s
+from engine.atmosphere.validation import FitResult, fit_model, line_offsets_km_s
 from engine.constants import C_KM_S
+from engine.data.layout import DataDir
 from engine.grid import LogGrid
 
 __all__ = [
     "OPTICAL_BANDS",
+    "BandFit",
     "LineProfiles",
+    "O2Matched",
     "OpticalBand",
+    "OpticalComparison",
+    "ScaleFit",
+    "ScaledModel",
     "depth_ratio_vs_elower",
     "equivalent_width_nm",
     "fit_scale_and_resolution",
@@ -121,7 +127,7 @@ def fit_scale_and_resolution(
     *,
     resolving_power: float | None = None,
     r_bounds: tuple[float, float] = (30_000.0, 1_000_000.0),
-) -> dict[str, Any]:
+) -> ScaleFit:
     """Fit ``T = K_R exp(-a tau)`` to ``observed``: the scale ``a`` and the resolving power ``R``.
 
     The inner least-squares fit of ``a`` at fixed R is :func:`fit_model`; the outer
@@ -136,7 +142,7 @@ def fit_scale_and_resolution(
     """
     taus = {"s": np.asarray(tau, dtype=np.float64)}
 
-    def at(log_r: float) -> Any:
+    def at(log_r: float) -> FitResult:
         return fit_model(grid, taus, wavelength_nm, observed, resolving_power=math.exp(log_r),
                          groups={"scale": ("s",)}, start={"scale": 1.0})
 
@@ -148,6 +154,65 @@ def fit_scale_and_resolution(
         log_r = math.log(resolving_power)
     fit = at(log_r)
     return {"scale": fit.params["scale"], "resolving_power": math.exp(log_r), "rms": fit.rms, "fit": fit}
+
+
+class ScaleFit(TypedDict):
+    """:func:`fit_scale_and_resolution`: the fitted scale and resolving power, the fit there."""
+
+    scale: float
+    resolving_power: float
+    #: residual RMS, fraction of the continuum
+    rms: float
+    fit: FitResult
+
+
+class ScaledModel(TypedDict):
+    """What :func:`model_at_scale` reads of a band's result (a :class:`BandFit` holds it)."""
+
+    grid: LogGrid
+    #: zenith optical depth of the species on ``grid``
+    tau: FloatArray
+    wavelength_nm: FloatArray
+    resolving_power: float
+
+
+class BandFit(TypedDict):
+    """One band of :func:`molecfit_band`: the fit, line positions, shapes and depths."""
+
+    scale: float
+    resolving_power: float
+    rms: float
+    resolving_power_free: float
+    correlation: float
+    unmatched_nm: FloatArray
+    offsets_km_s: FloatArray
+    profiles: LineProfiles
+    temperature: dict[str, float]
+    ew_ref_nm: float
+    ew_model_nm: float
+    grid: LogGrid
+    tau: FloatArray
+    wavelength_nm: FloatArray
+    reference: FloatArray
+    model: FloatArray
+
+
+class O2Matched(TypedDict):
+    """An O2 band's equivalent widths at the A band's scale (:func:`molecfit_optical`)."""
+
+    ew_ref_nm: float
+    ew_model_nm: float
+    ew_ratio: float
+    scale_over_a: float
+
+
+class OpticalComparison(TypedDict):
+    """:func:`molecfit_optical`: every band at the reference band's resolving power."""
+
+    resolving_power: float
+    bands: dict[str, BandFit]
+    o2_with_cia: dict[str, BandFit]
+    o2_matched: dict[str, O2Matched]
 
 
 def unmatched_lines_nm(wavelength_nm: FloatArray, reference: FloatArray, model: FloatArray, *,
@@ -247,7 +312,7 @@ def gaussian_line_profiles(
     return LineProfiles(*(a[:, k].copy() for k in range(6)))
 
 
-def depth_ratio_vs_elower(data: Any, species: str, profiles: LineProfiles, *,
+def depth_ratio_vs_elower(data: DataDir, species: str, profiles: LineProfiles, *,
                           max_depth: float = 0.5) -> dict[str, float]:
     """Slope of ``ln(depth_ref / depth_model)`` against the line's lower-state energy E''.
 
@@ -290,9 +355,9 @@ def depth_ratio_vs_elower(data: Any, species: str, profiles: LineProfiles, *,
             "elower_min": float(elower[ok].min()), "elower_max": float(elower[ok].max())}
 
 
-def molecfit_band(data: Any, band: OpticalBand, wavelength_nm: FloatArray, transmission: FloatArray, *,
+def molecfit_band(data: DataDir, band: OpticalBand, wavelength_nm: FloatArray, transmission: FloatArray, *,
                   site: str = "kitt_peak", month: int = 1, cia: bool = True,
-                  resolving_power: float | None = None, pad_nm: float = 1.0) -> dict[str, Any]:
+                  resolving_power: float | None = None, pad_nm: float = 1.0) -> BandFit:
     """One band: synthesis of ``band.species`` for ``site``/``month``, fitted to the reference.
 
     ``cia=False`` removes the collision-induced and other continua of the species
@@ -329,7 +394,7 @@ def molecfit_band(data: Any, band: OpticalBand, wavelength_nm: FloatArray, trans
                                                                         resolving_power=resolving_power)
     model = fit["fit"].model
     return {
-        **{k: fit[k] for k in ("scale", "resolving_power", "rms")},
+        "scale": fit["scale"], "resolving_power": fit["resolving_power"], "rms": fit["rms"],
         "resolving_power_free": free["resolving_power"],
         "correlation": float(np.corrcoef(ref, model)[0, 1]),
         "unmatched_nm": unmatched_lines_nm(wl, ref, model),
@@ -342,7 +407,7 @@ def molecfit_band(data: Any, band: OpticalBand, wavelength_nm: FloatArray, trans
     }
 
 
-def model_at_scale(result: dict[str, Any], scale: float) -> FloatArray:
+def model_at_scale(result: ScaledModel, scale: float) -> FloatArray:
     """The band's synthesis at optical-depth scale ``scale``, at the fitted R, on the reference pixels."""
     grid: LogGrid = result["grid"]
     conv = convolve_resolving_power(np.exp(-scale * result["tau"]), result["resolving_power"], grid.step)
@@ -350,9 +415,9 @@ def model_at_scale(result: dict[str, Any], scale: float) -> FloatArray:
     return np.asarray(out, dtype=np.float64)
 
 
-def molecfit_optical(data: object, h2o_path: Path, o2_path: Path, *, site: str = "kitt_peak", month: int = 1,
+def molecfit_optical(data: DataDir, h2o_path: Path, o2_path: Path, *, site: str = "kitt_peak", month: int = 1,
                      bands: tuple[OpticalBand, ...] = OPTICAL_BANDS,
-                     reference_band: str = "O2 B") -> dict[str, Any]:
+                     reference_band: str = "O2 B") -> OpticalComparison:
     """Every band, at one instrument profile, and the O2 band depths at the A band's airmass.
 
     The resolving power of the reference is fitted in ``reference_band`` (O2 B: no
@@ -374,7 +439,7 @@ def molecfit_optical(data: object, h2o_path: Path, o2_path: Path, *, site: str =
     by_name = {b.name: b for b in bands}
     rb = by_name[reference_band]
     r_ref = molecfit_band(data, rb, *ref[rb.species], site=site, month=month, cia=False)["resolving_power"]
-    out: dict[str, Any] = {"resolving_power": r_ref, "bands": {}, "o2_with_cia": {}, "o2_matched": {}}
+    out: OpticalComparison = {"resolving_power": r_ref, "bands": {}, "o2_with_cia": {}, "o2_matched": {}}
     for b in bands:
         out["bands"][b.name] = molecfit_band(data, b, *ref[b.species], site=site, month=month,
                                              cia=b.species != "o2", resolving_power=r_ref)
