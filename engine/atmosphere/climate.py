@@ -36,14 +36,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri
 
 from engine.atmosphere.climate_products import products, site_pwv_product
-from engine.atmosphere.sites import get_site
+from engine.atmosphere.sites import PwvStats, get_site
 from engine.data.layout import DataDir
 from engine.data.products import require_product
 from engine.data.store import load_arrays
@@ -83,7 +83,7 @@ class PWVClimatology:
         return float(np.median(self.samples(month)))
 
 
-def published_samples(stats: Mapping[str, Any], month: int,
+def published_samples(stats: PwvStats, month: int,
                       n: int = N_PUBLISHED_SAMPLES) -> NDArray[np.float64]:
     """PWV samples (mm) of a month from published percentiles (module docstring).
 
@@ -115,7 +115,8 @@ def load_pwv_climatology(data: DataDir, site: str) -> PWVClimatology:
 
     s = get_site(site)
     if s.pwv_source in ("published", "custom"):
-        by_month = {m: published_samples(s.pwv_stats, m) for m in range(1, 13)}
+        stats = cast(PwvStats, s.pwv_stats)  # the site table's (or a custom site's) for these sources
+        by_month = {m: published_samples(stats, m) for m in range(1, 13)}
         for v in by_month.values():
             v.setflags(write=False)
         return PWVClimatology(site, by_month, {"source": s.pwv_source, "citation": s.pwv_citation,
@@ -123,5 +124,6 @@ def load_pwv_climatology(data: DataDir, site: str) -> PWVClimatology:
     product = products()[0] if s.pwv_source == "suominet" else site_pwv_product(s.id)
     path = require_product(product, data)
     arrays, meta = load_arrays(path)
-    by_month = {m: arrays[f"month_{m:02d}"] for m in range(1, 13)}
+    # the builders store float64 months (climate_products)
+    by_month = {m: cast(NDArray[np.float64], arrays[f"month_{m:02d}"]) for m in range(1, 13)}
     return PWVClimatology(site, by_month, meta)

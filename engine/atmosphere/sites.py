@@ -24,14 +24,18 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Literal, TypeAlias, TypedDict
 
 __all__ = [
     "CUSTOM_PREFIX",
     "PROFILES",
     "SITES",
     "SITE_TABLE_PATH",
+    "MonthlyMedianPwv",
+    "PublishedPwv",
+    "PwvStats",
     "Site",
+    "SiteDescription",
     "SiteError",
     "custom_site",
     "get_site",
@@ -48,10 +52,47 @@ PWV_SOURCES = ("suominet", "gdas", "published", "custom")
 class SiteError(ValueError):
     """An invalid site description; ``field`` names the offending value."""
 
-    def __init__(self, field: str, value: Any, message: str) -> None:
+    def __init__(self, field: str, value: object, message: str) -> None:
         super().__init__(f"site.{field} = {value!r}: {message}")
         self.field = field
         self.value = value
+
+
+class PublishedPwv(TypedDict):
+    """``pwv_stats`` of a ``published`` site: percentiles ``[lo, 50, hi]`` and their PWV, mm.
+
+    ``mm`` holds one row (``annual``) or twelve, January first (``monthly``).
+    """
+
+    kind: Literal["annual", "monthly"]
+    percentiles: list[float]
+    mm: list[list[float]]
+
+
+class MonthlyMedianPwv(TypedDict):
+    """``pwv_stats`` of a ``custom`` site: its twelve monthly median PWV, mm, January first."""
+
+    kind: Literal["monthly_median"]
+    mm: list[float]
+
+
+#: the ``pwv_stats`` of a ``published`` or ``custom`` site
+PwvStats: TypeAlias = PublishedPwv | MonthlyMedianPwv
+
+
+class SiteDescription(TypedDict):
+    """The JSON description of a site (:meth:`Site.describe`, a row of ``GET /v1/sites``)."""
+
+    id: str
+    name: str
+    latitude_deg: float
+    longitude_deg: float
+    altitude_m: float
+    profile: str
+    profile_source: str
+    pwv_source: str
+    pwv_citation: str
+    position_citation: str
 
 
 @dataclass(frozen=True)
@@ -79,7 +120,8 @@ class Site:
     pwv_stats : mapping
         Published percentiles for ``"published"`` (``kind`` ``"annual"`` or
         ``"monthly"``, ``percentiles``, ``mm``: one row, or 12); the twelve medians
-        for ``"custom"`` (``kind`` ``"monthly_median"``).
+        for ``"custom"`` (``kind`` ``"monthly_median"``): a :data:`PwvStats`; empty
+        for the other sources.
     """
 
     id: str
@@ -93,7 +135,7 @@ class Site:
     pwv_citation: str = ""
     position_citation: str = ""
     gdas_point: str = ""
-    pwv_stats: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False)
+    pwv_stats: Mapping[str, object] = field(default_factory=dict, compare=False, hash=False)
 
     @property
     def is_custom(self) -> bool:
@@ -106,7 +148,7 @@ class Site:
             return self.id
         return "custom-" + hashlib.sha256(self.id.encode()).hexdigest()[:12]
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> SiteDescription:
         """The JSON description of the site (the row of ``GET /v1/sites``)."""
         return {
             "id": self.id, "name": self.name, "latitude_deg": self.latitude_deg,
