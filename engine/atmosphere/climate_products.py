@@ -3,24 +3,47 @@ GDAS PWV climatologies of the GDAS sites (``sites/<site>_pwv``)."""
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import TypedDict, cast
 
 import numpy as np
 
-from engine.atmosphere.gdas import read_gdas_pwv
-from engine.atmosphere.pwv_sources import PWV_RELPATH, gdas_pwv_relpath, read_kitt_peak_pwv
+from engine.atmosphere.gdas import GdasPwvMeta, read_gdas_pwv
+from engine.atmosphere.pwv_sources import PWV_RELPATH, KittPeakPwvMeta, gdas_pwv_relpath, read_kitt_peak_pwv
 from engine.atmosphere.sites import SITES, get_site
 from engine.data.layout import DataDir
 from engine.data.products import BuildContext, Product, require_product
 from engine.data.store import load_arrays, save_arrays
 
 __all__ = [
-    "build_gdas_pwv", "build_pwv_climatology", "gdas_products", "gdas_surface_climatology", "products",
-    "site_pwv_product",
+    "GdasClimatologyMeta", "PwvClimatologyMeta", "build_gdas_pwv", "build_pwv_climatology", "gdas_products",
+    "gdas_surface_climatology", "products", "site_pwv_product",
 ]
 
 
-def build_pwv_climatology(ctx: BuildContext) -> dict[str, Any]:
+class PwvClimatologyMeta(KittPeakPwvMeta):
+    """Metadata of ``sites/kitt_peak_pwv`` (its sidecar's and the file's)."""
+
+    site: str
+    units: str
+
+
+class GdasClimatologyMeta(GdasPwvMeta):
+    """Metadata of ``sites/<site>_pwv`` (its sidecar's and the file's)."""
+
+    site: str
+    units: str
+    citation: str
+
+
+class _StoredSurface(TypedDict):
+    """The site's surface state in a built ``sites/<site>_pwv``: month -> median (JSON: keys strings)."""
+
+    surface_pressure_hpa: Mapping[str | int, float]
+    surface_temperature_k: Mapping[str | int, float]
+
+
+def build_pwv_climatology(ctx: BuildContext) -> PwvClimatologyMeta:
     """Builder: clean the SuomiNet KITT record and store one array of PWV (mm) per month."""
     ctx.report(0.1, "reading SuomiNet PWV")
     p = dict(ctx.params)
@@ -31,24 +54,24 @@ def build_pwv_climatology(ctx: BuildContext) -> dict[str, Any]:
         max_err_mm=p.get("max_err_mm", 3.0),
         night_only=p.get("night_only", True),
     )
-    meta = {**meta, "site": "kitt_peak", "units": "mm"}
+    out: PwvClimatologyMeta = {**meta, "site": "kitt_peak", "units": "mm"}
     save_arrays(
-        ctx.output, {f"month_{m:02d}": np.asarray(v, dtype=np.float64) for m, v in by_month.items()}, meta
+        ctx.output, {f"month_{m:02d}": np.asarray(v, dtype=np.float64) for m, v in by_month.items()}, out
     )
-    return meta
+    return out
 
 
-def build_gdas_pwv(ctx: BuildContext) -> dict[str, Any]:
+def build_gdas_pwv(ctx: BuildContext) -> GdasClimatologyMeta:
     """Builder: integrate every GDAS profile of a site to PWV above it, one array per month."""
     p = dict(ctx.params)
     site = get_site(str(p["site"]))
     ctx.report(0.05, f"integrating GDAS humidity profiles at {p['point']}")
     by_month, meta = read_gdas_pwv(ctx.data.raw("gdas_profiles"), str(p["point"]), float(p["altitude_m"]),
                                    float(p["longitude_deg"]), night_only=bool(p.get("night_only", True)))
-    meta = {**meta, "site": site.id, "units": "mm", "citation": site.pwv_citation}
+    out: GdasClimatologyMeta = {**meta, "site": site.id, "units": "mm", "citation": site.pwv_citation}
     save_arrays(ctx.output, {f"month_{m:02d}": np.asarray(v, dtype=np.float64) for m, v in by_month.items()},
-                meta)
-    return meta
+                out)
+    return out
 
 
 def site_pwv_product(site_id: str) -> Product:
@@ -81,7 +104,8 @@ def gdas_surface_climatology(data: DataDir, site_id: str) -> dict[int, tuple[flo
         When the product is not built.
     """
     _, meta = load_arrays(require_product(site_pwv_product(site_id), data))
-    p, t = meta["surface_pressure_hpa"], meta["surface_temperature_k"]
+    stored = cast(_StoredSurface, meta)
+    p, t = stored["surface_pressure_hpa"], stored["surface_temperature_k"]
     return {m: (float(p[str(m)] if str(m) in p else p[m]), float(t[str(m)] if str(m) in t else t[m]))
             for m in range(1, 13)}
 

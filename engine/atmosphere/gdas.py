@@ -36,19 +36,39 @@ from __future__ import annotations
 import gzip
 import re
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
-    "GDAS_DIR", "GdasError", "night_mask", "pwv_from_profile", "pwv_from_profiles", "read_gdas_pwv",
-    "saturation_vapour_hpa", "site_state",
+    "GDAS_DIR", "GdasError", "GdasPwvMeta", "night_mask", "pwv_from_profile", "pwv_from_profiles",
+    "read_gdas_pwv", "saturation_vapour_hpa", "site_state",
 ]
 
 GDAS_DIR = "ASTRA/resources/atmosphere_profiles"
 EPSILON = 0.622  # M_H2O / M_air
 G0 = 9.80665  # m s-2
 _NAME = re.compile(r"D(\d{4})-(\d{2})-(\d{2})T(\d{2})\.gdas$")
+
+
+class GdasPwvMeta(TypedDict):
+    """What :func:`read_gdas_pwv` read of a GDAS point, and the site's monthly medians.
+
+    Month keys are 1..12 (strings once stored as JSON); ``None``: a month without samples.
+    """
+
+    point: str
+    n_profiles: int
+    n_kept: int
+    #: profiles that do not reach down to the site
+    n_site_outside_profile: int
+    night_only: bool
+    #: first and last year of the profiles (empty without any)
+    years: list[int]
+    median_mm: dict[int, float | None]
+    surface_pressure_hpa: dict[int, float | None]
+    surface_temperature_k: dict[int, float | None]
 
 
 class GdasError(ValueError):
@@ -193,7 +213,7 @@ def _profiles(archive: Path) -> tuple[list[tuple[int, int, int, int]], list[NDAr
 
 
 def read_gdas_pwv(gdas_dir: Path, point: str, altitude_m: float, longitude_deg: float, *,
-                  night_only: bool = True) -> tuple[dict[int, NDArray[np.float64]], dict[str, object]]:
+                  night_only: bool = True) -> tuple[dict[int, NDArray[np.float64]], GdasPwvMeta]:
     """Night-time PWV (mm) per calendar month of every profile of a GDAS point.
 
     Parameters
@@ -239,12 +259,16 @@ def read_gdas_pwv(gdas_dir: Path, point: str, altitude_m: float, longitude_deg: 
     if night_only:
         keep &= night_mask(d[:, 3].astype(np.float64), longitude_deg)
     by_month = {m: v[keep & (d[:, 1] == m)] for m in range(1, 13)}
-    meta: dict[str, object] = {
+
+    def site_medians(arr: NDArray[np.float64]) -> dict[int, float | None]:
+        sel = {m: arr[keep & (d[:, 1] == m)] for m in range(1, 13)}
+        return {m: round(float(np.median(x)), 3) if x.size else None for m, x in sel.items()}
+
+    meta: GdasPwvMeta = {
         "point": point, "n_profiles": int(v.size), "n_kept": int(keep.sum()), "n_site_outside_profile": n_bad,
         "night_only": night_only, "years": [int(d[:, 0].min()), int(d[:, 0].max())] if d.size else [],
         "median_mm": {m: round(float(np.median(x)), 4) if x.size else None for m, x in by_month.items()},
+        "surface_pressure_hpa": site_medians(ps),
+        "surface_temperature_k": site_medians(ts),
     }
-    for name, arr in (("surface_pressure_hpa", ps), ("surface_temperature_k", ts)):
-        sel = {m: arr[keep & (d[:, 1] == m)] for m in range(1, 13)}
-        meta[name] = {m: round(float(np.median(x)), 3) if x.size else None for m, x in sel.items()}
     return by_month, meta

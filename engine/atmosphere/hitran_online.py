@@ -31,10 +31,10 @@ import os
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import NotRequired, Protocol, TypedDict, cast
 
 from engine.atmosphere.hitran import HITRAN_MOLECULE_IDS, parse_hitran
 from engine.atmosphere.psg import PSG_SPECIES
@@ -48,9 +48,12 @@ __all__ = [
     "K_BAND_SPECIES",
     "LINE_CHECKSUM_PREFIX",
     "ROUTES",
+    "FetchedSpecies",
     "HitranFetchError",
     "HitranLinesError",
     "KBandLines",
+    "KBandLinesParams",
+    "LinesManifest",
     "fetch_hitran_lines",
     "folder",
     "k_band_lines",
@@ -77,6 +80,50 @@ DEFAULT_MAX_NM = 2512.0
 LINE_CHECKSUM_PREFIX = "hitran_lines/"
 
 Progress = Callable[[float, str], None]
+
+
+class FetchedSpecies(TypedDict):
+    """One species' entry in the manifest: what was fetched, and the sha256 of its files."""
+
+    table: str
+    molecule_id: int
+    #: HITRAN global isotopologue ids
+    iso_ids: list[int]
+    min_nm: float
+    max_nm: float
+    numin_cm: float
+    numax_cm: float
+    n_lines: int
+    #: file name (``<TABLE>.data``, ``<TABLE>.header``) -> sha256
+    files: dict[str, str]
+    fetched_at: str
+
+
+class LinesManifest(TypedDict):
+    """``raw/hitran_online/manifest.json``: the species fetched, HAPI's version and host."""
+
+    species: dict[str, FetchedSpecies]
+    hapi_version: NotRequired[str]
+    host: NotRequired[str]
+
+
+class _RouteChoice(TypedDict):
+    """``products/tellurics/k_band_route.json``."""
+
+    route: str
+
+
+class _Hapi(Protocol):
+    """What is used of the ``hapi`` module (HITRANonline's client)."""
+
+    #: global isotopologue id -> [molecule id, local id, name, ...]
+    ISO_ID: Mapping[int, Sequence[int | float | str]]
+    VARIABLES: Mapping[str, object]
+    LOCAL_TABLE_CACHE: MutableMapping[str, object]
+
+    def db_begin(self, db: str, /) -> None: ...
+
+    def fetch_by_ids(self, table: str, iso_ids: list[int], numin: float, numax: float, /) -> None: ...
 
 
 class HitranFetchError(RuntimeError):
@@ -112,7 +159,8 @@ class HitranLinesError(RuntimeError):
         self.expected = expected
         self.actual = actual
 
-    def __reduce__(self) -> tuple[Any, ...]:  # picklable across builder processes
+    def __reduce__(self) -> tuple[Callable[[str, str, str, str, str], HitranLinesError],
+                                  tuple[str, str, str, str, str]]:  # picklable across builder processes
         return (_rebuild_lines_error, (self.message, self.species, self.path, self.expected, self.actual))
 
 
@@ -134,17 +182,17 @@ def folder(data: DataDir) -> Path:
     return data.raw(FOLDER)
 
 
-def read_manifest(data: DataDir) -> dict[str, Any]:
+def read_manifest(data: DataDir) -> LinesManifest:
     """The manifest of fetched lines (``{"species": {}}`` when nothing was fetched)."""
     path = folder(data) / MANIFEST
     if not path.exists():
         return {"species": {}}
-    doc = read_json(path)
+    doc = cast(LinesManifest, read_json(path))
     doc.setdefault("species", {})
-    return dict(doc)
+    return doc.copy()
 
 
-def _hapi(species: str) -> Any:
+def _hapi(species: str) -> _Hapi:
     try:
         with contextlib.redirect_stdout(sys.stderr):  # HAPI prints a banner on import
             import hapi
@@ -153,7 +201,8 @@ def _hapi(species: str) -> Any:
             species, f"HAPI is not installed ({exc}); install it with `pip install 'telluric-rv[hitran]'` "
             "(hitran-api==1.2.2.0)"
         ) from exc
-    return hapi
+    module: _Hapi = hapi
+    return module
 
 
 def fetch_hitran_lines(
@@ -163,7 +212,7 @@ def fetch_hitran_lines(
     min_nm: float = DEFAULT_MIN_NM,
     max_nm: float = DEFAULT_MAX_NM,
     progress: Progress | None = None,
-) -> dict[str, Any]:
+) -> LinesManifest:
     """Fetch the HITRAN lines of ``species`` over ``[min_nm, max_nm]`` and record their sha256.
 
     Each species is fetched with ``hapi.fetch_by_ids`` (every HITRAN isotopologue of
@@ -228,7 +277,7 @@ def fetch_hitran_lines(
     return manifest
 
 
-def _fetch_table(hapi: Any, dest: Path, s: str, table: str, ids: list[int], numin: float, numax: float
+def _fetch_table(hapi: _Hapi, dest: Path, s: str, table: str, ids: list[int], numin: float, numax: float
                  ) -> tuple[int, dict[str, str]]:
     """One species' table fetched by HAPI into a temporary folder, parsed, moved into ``dest``.
 
@@ -260,7 +309,7 @@ def _fetch_table(hapi: Any, dest: Path, s: str, table: str, ids: list[int], numi
 
 
 def verify_lines(data: DataDir, species: Iterable[str] | None = None,
-                 expected: Mapping[str, str] | None = None) -> dict[str, Any]:
+                 expected: Mapping[str, str] | None = None) -> LinesManifest:
     """Re-hash the fetched files against the manifest (or ``expected``: species -> data sha256).
 
     Returns
@@ -301,7 +350,7 @@ def selected_route(data: DataDir) -> str:
     path = data.product(ROUTE_FILE)
     if not path.exists():
         return "psg"
-    route = str(read_json(path).get("route", "psg"))
+    route = str(cast(_RouteChoice, read_json(path)).get("route", "psg"))
     return route if route in ROUTES else "psg"
 
 
@@ -316,7 +365,22 @@ def select_route(data: DataDir, route: str) -> None:
         manifest = verify_lines(data)
         if not manifest["species"]:
             raise HitranLinesError(f"no HITRAN lines fetched under {folder(data)}")
-    write_json_atomic(data.product(ROUTE_FILE), {"route": route})
+    choice: _RouteChoice = {"route": route}
+    write_json_atomic(data.product(ROUTE_FILE), choice)
+
+
+class _SpeciesLines(TypedDict):
+    file: str
+    min_nm: float
+    max_nm: float
+    sha256: str
+
+
+class KBandLinesParams(TypedDict):
+    """:class:`KBandLines` in a product's parameters (``k_band_lines``): JSON, part of its key."""
+
+    route: str
+    species: dict[str, _SpeciesLines]
 
 
 @dataclass(frozen=True)
@@ -338,7 +402,7 @@ class KBandLines:
     files: Mapping[str, str]
     sha256: Mapping[str, str]
 
-    def to_params(self) -> dict[str, Any]:
+    def to_params(self) -> KBandLinesParams:
         """JSON form stored in a product's parameters (part of its staleness key)."""
         return {
             "route": "hitran_lbl",
@@ -349,7 +413,7 @@ class KBandLines:
         }
 
     @staticmethod
-    def from_params(params: Mapping[str, Any]) -> KBandLines:
+    def from_params(params: KBandLinesParams) -> KBandLines:
         sp = params["species"]
         return KBandLines(
             ranges_nm={s: (float(v["min_nm"]), float(v["max_nm"])) for s, v in sp.items()},

@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TypedDict, cast
 
 import numpy as np
 
@@ -32,7 +32,11 @@ from engine.atmosphere.pwv_sources import read_kitt_peak_pwv
 from engine.atmosphere.synthesis import (
     SPECIES,
     SYNTHESIS_SOURCES,
+    AtmosphereMeta,
     AtmosphereSpec,
+    AtmosphereSummary,
+    KBandRoute,
+    SpeciesRoute,
     k_band_route_meta,
     synthesize,
 )
@@ -43,6 +47,8 @@ from engine.grid import NATIVE_STEP, LogGrid
 
 __all__ = [
     "TELLURIC_SITES",
+    "TelluricProductMeta",
+    "TelluricStateMeta",
     "build_telluric_state",
     "products",
     "resolve_route",
@@ -84,6 +90,34 @@ LIMITATIONS_HITRAN_LBL = (
 )
 
 
+class GridMeta(TypedDict):
+    """A :class:`~engine.grid.LogGrid` in metadata."""
+
+    start: int
+    n: int
+    step: float
+
+
+class _BuildInfo(TypedDict):
+    synthesis_seconds: float
+    species: list[str]
+    grid: GridMeta
+    #: ``vacuum``: the grid's wavelengths
+    frame: str
+    quantity: str
+
+
+class TelluricStateMeta(AtmosphereMeta, _BuildInfo):
+    """The metadata stored in a telluric product's file (read back by ``load_telluric_state``)."""
+
+
+class TelluricProductMeta(AtmosphereSummary, _BuildInfo):
+    """The metadata of a telluric product's sidecar: the stored state, its layers reduced to their PWV."""
+
+    layers_pwv_mm: float
+    route: KBandRoute
+
+
 def telluric_relpath(site: str, month: int) -> str:
     """Product path under ``products/``."""
     return f"tellurics/{site}/{month:02d}.npz"
@@ -99,7 +133,7 @@ def _pwv_ref_mm(ctx: BuildContext, value: float | str, month: int) -> float:
     return round(float(np.median(by_month[month])), 3)
 
 
-def build_telluric_state(ctx: BuildContext) -> dict[str, Any]:
+def build_telluric_state(ctx: BuildContext) -> TelluricProductMeta:
     """Builder: synthesize one site-month and store tau per species (float32) + the state."""
     p = dict(ctx.params)
     spec = AtmosphereSpec(
@@ -115,9 +149,9 @@ def build_telluric_state(ctx: BuildContext) -> dict[str, Any]:
         # refuse files changed since they were fetched (HitranLinesError says how to fix)
         verify_lines(ctx.data, k_band.ranges_nm, expected=k_band.sha256)
     t0 = time.perf_counter()
-    tau, meta = synthesize(ctx.data, spec, grid, report=ctx.report, k_band=k_band)
-    meta = {
-        **meta,
+    tau, state = synthesize(ctx.data, spec, grid, report=ctx.report, k_band=k_band)
+    meta: TelluricStateMeta = {
+        **state,
         "synthesis_seconds": round(time.perf_counter() - t0, 2),
         "species": list(SPECIES),
         "grid": {"start": grid.start, "n": grid.n, "step": grid.step},
@@ -130,8 +164,9 @@ def build_telluric_state(ctx: BuildContext) -> dict[str, Any]:
     arrays["grid_step"] = np.array(grid.step, dtype=np.float64)
     save_arrays(ctx.output, arrays, meta)
     route = k_band_route_meta(k_band)
-    return ({k: v for k, v in meta.items() if k != "layers"}
-            | {"layers_pwv_mm": meta["layers"]["pwv_mm"], "route": route})
+    # every entry of the stored metadata but the layers (a TypedDict cannot drop a key)
+    return cast(TelluricProductMeta, {k: v for k, v in meta.items() if k != "layers"}
+                | {"layers_pwv_mm": meta["layers"]["pwv_mm"], "route": route})
 
 
 def resolve_route(product: Product, data: DataDir) -> Product:
@@ -176,22 +211,23 @@ def products() -> list[Product]:
     return [telluric_product(site, month) for site in TELLURIC_SITES for month in range(1, 13)]
 
 
-def route_of(status: Mapping[str, object]) -> dict[str, Any]:
+def route_of(status: Mapping[str, object]) -> KBandRoute:
     """The CH4/CO2/N2O route of a telluric product from its ``product_status``.
 
     Sidecars written before the route existed carry none: those products are PSG's.
     """
     route = status.get("route")
     if isinstance(route, Mapping) and "route" in route:
-        return dict(route)
+        return cast(KBandRoute, dict(route))  # what the builder recorded (its sidecar's)
     return k_band_route_meta(None)
 
 
 def route_checksums(status: Mapping[str, object]) -> dict[str, str]:
     """``{hitran_lines/<species>/<lo>-<hi>nm: sha256}`` of the line files a product was built from."""
-    route = route_of(status) if str(status.get("id", "")).startswith("tellurics/") else {}
+    routed = str(status.get("id", "")).startswith("tellurics/")
+    species: dict[str, SpeciesRoute] = route_of(status).get("species", {}) if routed else {}
     return {
         line_checksum_key(s, *v["lbl_nm"]): str(v["sha256"])
-        for s, v in route.get("species", {}).items()
+        for s, v in species.items()
         if v.get("route") == "hitran_lbl"
     }

@@ -40,7 +40,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from astropy.io import fits
@@ -52,6 +52,7 @@ from engine.constants import AMU_KG
 __all__ = [
     "PROFILE_SPECIES",
     "Layers",
+    "LayersMeta",
     "LevelProfile",
     "ProfileError",
     "kitt_peak_surface_climatology",
@@ -139,7 +140,7 @@ class Layers:
         """Total column per species, molecules cm-2."""
         return {k: float(v.sum()) for k, v in self.columns_cm2.items()}
 
-    def to_meta(self) -> dict[str, Any]:
+    def to_meta(self) -> LayersMeta:
         """JSON-serialisable description (for product metadata)."""
         return {
             "p_atm": self.p_atm.tolist(),
@@ -150,6 +151,18 @@ class Layers:
             "vmr": {k: self.vmr(k).tolist() for k in self.columns_cm2},
             "pwv_mm": self.pwv_mm(),
         }
+
+
+class LayersMeta(TypedDict):
+    """:class:`Layers` as JSON (:meth:`Layers.to_meta`): per layer, and the PWV of the column."""
+
+    p_atm: list[float]
+    t_k: list[float]
+    edges_hpa: list[float]
+    air_column_cm2: list[float]
+    columns_cm2: dict[str, list[float]]
+    vmr: dict[str, list[float]]
+    pwv_mm: float
 
 
 def pwv_from_column(n_h2o_cm2: float) -> float:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["PWV_RELPATH", "gdas_pwv_relpath", "read_kitt_peak_pwv"]
+__all__ = ["PWV_RELPATH", "KittPeakPwvMeta", "gdas_pwv_relpath", "read_kitt_peak_pwv"]
 
 PWV_RELPATH = "sites/kitt_peak_pwv.npz"
 
@@ -20,6 +20,23 @@ _CSV = "pwv_kpno/site_data/kitt_peak/measured_pwv.csv"
 _CONFIG = "pwv_kpno/site_data/kitt_peak/config.json"
 
 
+class KittPeakPwvMeta(TypedDict):
+    """What :func:`read_kitt_peak_pwv` kept of the KITT record, and why it dropped the rest."""
+
+    receiver: str
+    n_present: int
+    n_kept: int
+    n_flagged_interval: int
+    night_only: bool
+    min_mm: float
+    max_mm: float
+    max_err_mm: float
+    #: month (1..12) -> median PWV of the kept samples, mm (``None``: no sample)
+    median_mm: dict[int, float | None]
+    #: first and last year of the record
+    years: list[int]
+
+
 def read_kitt_peak_pwv(
     kpno_dir: Path,
     *,
@@ -27,7 +44,7 @@ def read_kitt_peak_pwv(
     max_mm: float = 40.0,
     max_err_mm: float = 3.0,
     night_only: bool = True,
-) -> tuple[dict[int, NDArray[np.float64]], dict[str, Any]]:
+) -> tuple[dict[int, NDArray[np.float64]], KittPeakPwvMeta]:
     """Clean the KITT record and split it by month (see module docstring).
 
     Returns
@@ -59,7 +76,7 @@ def read_kitt_peak_pwv(
         ok &= (frac_day > 0.1) & (frac_day < 0.5)
     months = (t.astype("datetime64[s]").astype("datetime64[M]").astype(np.int64) % 12) + 1
     by_month = {m: pwv[ok & (months == m)] for m in range(1, 13)}
-    meta = {
+    meta: KittPeakPwvMeta = {
         "receiver": "KITT",
         "n_present": int(present.sum()),
         "n_kept": int(ok.sum()),

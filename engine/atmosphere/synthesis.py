@@ -28,7 +28,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import NotRequired, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +41,7 @@ from engine.atmosphere.lbl import LBLOptions, line_optical_depth
 from engine.atmosphere.lsf import convolve_resolving_power
 from engine.atmosphere.profiles import (
     Layers,
+    LayersMeta,
     LevelProfile,
     kitt_peak_surface_climatology,
     layer_atmosphere,
@@ -55,7 +56,11 @@ from engine.grid import LogGrid
 __all__ = [
     "LINE_SOURCES",
     "SPECIES",
+    "AtmosphereMeta",
     "AtmosphereSpec",
+    "AtmosphereSummary",
+    "KBandRoute",
+    "SpeciesRoute",
     "k_band_route_meta",
     "site_layers",
     "species_lines",
@@ -262,6 +267,49 @@ def _add_line_depths(tau: dict[str, NDArray[np.float64]], data: DataDir, layers:
     return no_tips
 
 
+class SpeciesRoute(TypedDict):
+    """How one of CH4/CO2/N2O was made: ``psg``, or ``hitran_lbl`` from a fetched line file."""
+
+    route: str
+    #: the range synthesised from the fetched lines, nm (``hitran_lbl`` only)
+    lbl_nm: NotRequired[list[float]]
+    file: NotRequired[str]
+    sha256: NotRequired[str]
+
+
+class KBandRoute(TypedDict):
+    """The route of CH4/CO2/N2O beyond the pinned line lists (:func:`k_band_route_meta`)."""
+
+    #: ``hitran_lbl`` when any species came from fetched lines, else ``psg``
+    route: str
+    species: dict[str, SpeciesRoute]
+
+
+class AtmosphereSummary(TypedDict):
+    """The atmospheric state of a synthesis, its layers aside (:class:`AtmosphereMeta`)."""
+
+    site: str
+    site_altitude_m: float
+    month: int
+    pwv_ref_mm: float
+    profile: str
+    surface_pressure_hpa: float
+    #: species -> the scale k_s of its PSG optical depth (empty when PSG was not used)
+    psg_column_scale: dict[str, float]
+    #: species -> its :class:`~engine.atmosphere.lbl.LBLOptions` as a dict
+    lbl_options: dict[str, dict[str, object]]
+    #: only when fetched lines were used or lines lacked a TIPS table
+    k_band_route: NotRequired[KBandRoute]
+    #: species -> lines dropped for want of a TIPS table (with ``k_band_route``)
+    lines_without_tips: NotRequired[dict[str, int]]
+
+
+class AtmosphereMeta(AtmosphereSummary):
+    """The metadata :func:`synthesize` returns: the state with its layers."""
+
+    layers: LayersMeta
+
+
 def synthesize(
     data: DataDir,
     spec: AtmosphereSpec,
@@ -272,7 +320,7 @@ def synthesize(
     line_sources: Mapping[str, tuple[tuple[str, str, float, float, str], ...]] | None = None,
     report: Callable[[float, str], None] | None = None,
     k_band: KBandLines | None = None,
-) -> tuple[dict[str, NDArray[np.float64]], dict[str, Any]]:
+) -> tuple[dict[str, NDArray[np.float64]], AtmosphereMeta]:
     """Zenith optical depth per species on ``grid`` and the atmospheric state.
 
     Parameters
@@ -298,7 +346,7 @@ def synthesize(
     -------
     tau : dict
         ``{species: ndarray (grid.n,)}``, zenith optical depth at ``pwv_ref_mm``.
-    meta : dict
+    meta : AtmosphereMeta
         Layers (P, T, columns, VMRs), PWV, sources and limitations.
     """
     rep = report or (lambda f, m: None)
@@ -327,7 +375,7 @@ def synthesize(
                                         min_nm=PSG_SPECIES[s], exclude_nm=lbl.get(s))
     rep(1.0, "synthesis done")
     site = get_site(spec.site)
-    meta = {
+    meta: AtmosphereMeta = {
         "site": spec.site,
         "site_altitude_m": site.altitude_m,
         "month": spec.month,
@@ -397,12 +445,12 @@ def _with_tips(lines: LineList, pf: PartitionFunction) -> tuple[LineList, int]:
     return (lines if n_drop == 0 else lines.select(have)), n_drop
 
 
-def k_band_route_meta(k_band: KBandLines | None, species: tuple[str, ...] = SPECIES) -> dict[str, Any]:
+def k_band_route_meta(k_band: KBandLines | None, species: tuple[str, ...] = SPECIES) -> KBandRoute:
     """Which route served CH4/CO2/N2O beyond the pinned line lists (for ``data status``).
 
     ``{"route": "psg" | "hitran_lbl", "species": {s: {"route", "lbl_nm", "sha256"}}}``.
     """
-    out: dict[str, Any] = {}
+    out: dict[str, SpeciesRoute] = {}
     for s in PSG_SPECIES:
         if s not in species:
             continue
