@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import TypedDict, cast
 
 import numpy as np
 
@@ -39,6 +39,7 @@ from engine.stars.sources import PhoenixSource
 __all__ = [
     "LIBRARY",
     "PHOENIX_RAW",
+    "PhoenixStarMeta",
     "build_phoenix_star",
     "ensure_phoenix_star",
     "phoenix_star_product",
@@ -53,7 +54,19 @@ PHOENIX_RAW = "phoenix"
 PHOENIX_STEP = 2e-6
 
 
-def build_phoenix_star(ctx: BuildContext) -> dict[str, Any]:
+class PhoenixStarMeta(TypedDict):
+    """The sidecar metadata of a PHOENIX star product: range, mirror, the files' sha256."""
+
+    min_nm: float
+    max_nm: float
+    n: int
+    base_url: str
+    #: file name -> sha256 of the wavelength file and of every grid node interpolated
+    phoenix_files_sha256: dict[str, str]
+    normalisation: object
+
+
+def build_phoenix_star(ctx: BuildContext) -> PhoenixStarMeta:
     """Builder of one PHOENIX star product (params: star, preset values, range, continuum).
 
     Raises
@@ -74,7 +87,7 @@ def build_phoenix_star(ctx: BuildContext) -> dict[str, Any]:
                            timeout_s=float(p.get("timeout_s", 60.0)))
     ctx.report(0.0, f"PHOENIX {LIBRARY} for {preset.id} from {base_url}")
     spec = source.spectrum(preset, float(p["min_nm"]), float(p["max_nm"]))
-    recorded = read_json(cache / "checksums.json")
+    recorded = cast(dict[str, str], read_json(cache / "checksums.json"))  # file name -> sha256
     bracket = PhoenixGrid.bracket(preset.teff_k, preset.logg, preset.mh)
     nodes = [phoenix_filename(*node) for node, _ in bracket]
     files = {f"WAVE_{LIBRARY}.fits": recorded[f"WAVE_{LIBRARY}.fits"], **{n: recorded[n] for n in nodes}}

@@ -14,9 +14,9 @@ continuum instead, for diagnostics) and
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TypedDict, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +39,9 @@ __all__ = [
     "MARCS_DIR",
     "SEGMENT_DIR",
     "SME_HOME_DIR",
+    "ContinuumParams",
+    "StarProductMeta",
+    "SynthesisParams",
     "build_star",
     "continuum_options_of",
     "load_star",
@@ -53,21 +56,53 @@ SEGMENT_DIR = "stars/segments"
 #: SME's configuration folder and working directory (engine.stars.synthesis.prepare_sme_process)
 SME_HOME_DIR = "stars/segments/sme_home"
 _SOURCES = ("marcs_atmospheres", "linemake_lists")
+
+
+class SynthesisParams(TypedDict, total=False):
+    """A star product's ``synthesis`` parameter: :class:`~engine.stars.synthesis.SynthesisSettings`
+    as JSON (lists for tuples; a missing name takes the default)."""
+
+    synth_step: float
+    segment_ln_width: float
+    line_margin_nm: float
+    vmicro_km_s: float | None
+    tio_mode: str
+    abundance_pattern: str
+    line_files: Sequence[str]
+
+
+class ContinuumParams(TypedDict):
+    """The continuum fit's parameters of a star product (:func:`continuum_options_of` reads them)."""
+
+    continuum_breaks_nm: Sequence[float]
+    continuum_envelope_quantile: float
+
+
+class StarProductMeta(TypedDict):
+    """The sidecar metadata of a star product: its grid's range and how it was normalised."""
+
+    min_nm: float
+    max_nm: float
+    n: int
+    #: the MARCS model's name
+    atmosphere: object
+    normalisation: object
+
 #: per-preset synthesis overrides.  The Sun skips the line lists of molecules that only
 #: form in cool atmospheres (TiO, H2O, SiO, HCl, HF: detectable in sunspot umbrae, not in
 #: the disk-integrated quiet Sun), which are ~80 % of all lines and of the build time.
 HOT_STAR_LINE_FILES: tuple[str, ...] = tuple(
     f for f in LIST_FILES if f not in ("moogtio.gz", "moogh2o.gz", "moogsio.gz", "mooghcl.gz", "mooghf.gz")
 )
-PRESET_SYNTHESIS: dict[str, dict[str, Any]] = {"G2V": {"line_files": list(HOT_STAR_LINE_FILES)}}
+PRESET_SYNTHESIS: dict[str, SynthesisParams] = {"G2V": {"line_files": list(HOT_STAR_LINE_FILES)}}
 #: default product range: the study's 350-2500 nm plus margins for the Doppler shifts and
 #: CCF windows consumers apply (engine.sim reads up to ~150 km/s beyond the range)
 DEFAULT_MIN_NM = 348.0
 DEFAULT_MAX_NM = 2510.0
 _EDGE_PAD = 2e-4  # ln(lambda) synthesised beyond each end (60 km/s) for kernel and fit edges
 #: the continuum fit's parameters of every star product (synthesis and PHOENIX: one rule)
-CONTINUUM_PARAMS: dict[str, Any] = {"continuum_breaks_nm": (364.7, 820.6, 1458.8),
-                                    "continuum_envelope_quantile": 0.9}
+CONTINUUM_PARAMS: ContinuumParams = {"continuum_breaks_nm": (364.7, 820.6, 1458.8),
+                                     "continuum_envelope_quantile": 0.9}
 
 
 def _pins() -> dict[str, str]:
@@ -116,7 +151,7 @@ def synthesize_star(
     return spec, np.asarray(true.flux, dtype=np.float64)
 
 
-def build_star(ctx: BuildContext) -> dict[str, Any]:
+def build_star(ctx: BuildContext) -> StarProductMeta:
     """Builder of one star product (params: star, min_nm, max_nm, workers, settings)."""
     p = ctx.params
     base = get_star(str(p["star"]))
@@ -145,13 +180,16 @@ def build_star(ctx: BuildContext) -> dict[str, Any]:
             "atmosphere": spec.meta.get("atmosphere"), "normalisation": spec.meta.get("normalisation")}
 
 
-def continuum_options_of(params: Mapping[str, Any]) -> ContinuumOptions:
-    """The :class:`~engine.stars.normalize.ContinuumOptions` a product's parameters set."""
+def continuum_options_of(params: Mapping[str, object]) -> ContinuumOptions:
+    """The :class:`~engine.stars.normalize.ContinuumOptions` a product's parameters set.
+
+    ``params``: a product's parameters, :class:`ContinuumParams` among them (each optional).
+    """
     options: ContinuumOptions = {}
     if "continuum_breaks_nm" in params:
-        options["breaks_nm"] = tuple(float(b) for b in params["continuum_breaks_nm"])
+        options["breaks_nm"] = tuple(float(b) for b in cast(Sequence[float], params["continuum_breaks_nm"]))
     if "continuum_envelope_quantile" in params:
-        options["envelope_quantile"] = float(params["continuum_envelope_quantile"])
+        options["envelope_quantile"] = float(cast(float, params["continuum_envelope_quantile"]))
     return options
 
 
@@ -198,7 +236,8 @@ def load_star(
     arrays, meta = product_arrays(Path(path), data.cache)  # memory-mapped: a slice reads only its bytes
     start, n = (int(v) for v in arrays["grid"])
     grid = LogGrid(start=start, n=n, step=float(arrays["step"][0]) if "step" in arrays else NATIVE_STEP)
-    spec = StellarSpectrum(grid, arrays["flux"], star, _frozen(meta))
+    # float64: the flux finalise wrote
+    spec = StellarSpectrum(grid, cast(NDArray[np.float64], arrays["flux"]), star, _frozen(meta))
     if min_nm is None and max_nm is None:
         return spec
     lo = grid.min_nm if min_nm is None else min_nm
@@ -209,7 +248,7 @@ def load_star(
     return spec.sub(lo, hi)
 
 
-def _frozen(meta: Mapping[str, object]) -> Mapping[str, Any]:
+def _frozen(meta: Mapping[str, object]) -> Mapping[str, object]:
     from types import MappingProxyType
 
     return MappingProxyType(dict(meta))
