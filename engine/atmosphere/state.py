@@ -20,20 +20,21 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import shift as nd_shift
 
-from engine.atmosphere.products import telluric_product
+from engine.atmosphere.products import TelluricStateMeta, telluric_product
 from engine.atmosphere.sites import get_site
 from engine.atmosphere.synthesis import SPECIES
 from engine.atmosphere.windows import built_windows, is_windowed, window_product
 from engine.constants import C_KM_S
 from engine.data.layout import DataDir
-from engine.data.products import ProductError, product_status, resolve_product
+from engine.data.products import ProductError, ProductSidecar, product_status, resolve_product
 from engine.data.store import read_json
 from engine.data.unpacked import product_arrays, small_pages
 from engine.grid import GridError, LogGrid
@@ -83,7 +84,7 @@ class TelluricState:
 
 
 def _built_path(data: DataDir, site: str, month: int, window: tuple[float, float] | None = None,
-                min_nm: float | None = None, max_nm: float | None = None) -> tuple[Any, dict[str, Any]]:
+                min_nm: float | None = None, max_nm: float | None = None) -> tuple[Path, dict[str, object]]:
     try:
         get_site(site)
     except KeyError as exc:
@@ -108,7 +109,7 @@ def _built_path(data: DataDir, site: str, month: int, window: tuple[float, float
         return path, dict(product.params)
     if st["state"] == "stale":
         # a slice built by tests (other min_nm/max_nm, same everything else) is current too
-        side = read_json(path.with_name(path.name + ".json"))
+        side = cast(ProductSidecar, read_json(path.with_name(path.name + ".json")))
         params = dict(side.get("params", {}))
         sliced = dataclasses.replace(
             product, params={**product.params, "min_nm": params.get("min_nm"), "max_nm": params.get("max_nm")}
@@ -123,7 +124,7 @@ def _built_path(data: DataDir, site: str, month: int, window: tuple[float, float
 
 def load_telluric_state(
     data: DataDir, site: str, month: int, *, min_nm: float | None = None, max_nm: float | None = None,
-    dtype: type[np.floating[Any]] = np.float64, window: tuple[float, float] | None = None,
+    dtype: type[np.float32] | type[np.float64] = np.float64, window: tuple[float, float] | None = None,
 ) -> TelluricState:
     """Read a built site-month (optionally a wavelength slice of it).
 
@@ -169,7 +170,8 @@ def load_telluric_state(
             a = np.maximum(src[sl], 0.0, dtype=src.dtype).astype(dtype, copy=False)
             a.setflags(write=False)
             tau[s] = a
-    return TelluricState(site, int(month), grid, MappingProxyType(tau), float(meta["pwv_ref_mm"]), meta)
+    stored = cast(TelluricStateMeta, meta)  # what build_telluric_state stored
+    return TelluricState(site, int(month), grid, MappingProxyType(tau), float(stored["pwv_ref_mm"]), stored)
 
 
 def shift_spectrum(y: NDArray[np.float64], velocity_km_s: float, step: float) -> NDArray[np.float64]:

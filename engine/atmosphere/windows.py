@@ -20,21 +20,26 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 
 import numpy as np
 
 from engine.atmosphere.climate import load_pwv_climatology
 from engine.atmosphere.climate_products import site_pwv_product
-from engine.atmosphere.products import SYNTHESIS_VERSION, TELLURIC_SITES, build_telluric_state, resolve_route
+from engine.atmosphere.products import (
+    SYNTHESIS_VERSION,
+    TELLURIC_SITES,
+    TelluricProductMeta,
+    build_telluric_state,
+    resolve_route,
+)
 from engine.atmosphere.sites import get_site
 from engine.atmosphere.synthesis import SYNTHESIS_SOURCES
 from engine.data.layout import DataDir
-from engine.data.products import BuildContext, Product, Progress, build_products
+from engine.data.products import BuildContext, BuiltProduct, Product, Progress, build_products
 
 __all__ = [
-    "WINDOW_STEP_NM", "build_window", "built_windows", "ensure_windows", "is_windowed", "site_window",
-    "window_product", "window_products",
+    "WINDOW_STEP_NM", "WindowProductMeta", "build_window", "built_windows", "ensure_windows", "is_windowed",
+    "site_window", "window_product", "window_products",
 ]
 
 #: windows start and end on multiples of this (nm)
@@ -53,7 +58,14 @@ def site_window(min_nm: float, max_nm: float) -> tuple[float, float]:
     return float(lo), float(max(hi, lo + WINDOW_STEP_NM))
 
 
-def build_window(ctx: BuildContext) -> dict[str, Any]:
+class WindowProductMeta(TelluricProductMeta):
+    """The sidecar metadata of a window product: a telluric product's, and where its PWV came from."""
+
+    #: the site's ``pwv_source`` (its monthly median is the reference PWV)
+    pwv_ref_source: str
+
+
+def build_window(ctx: BuildContext) -> WindowProductMeta:
     """Builder: the site's monthly median PWV as reference, then :func:`build_telluric_state`."""
     p = dict(ctx.params)
     clim = load_pwv_climatology(ctx.data, str(p["site"]))
@@ -90,14 +102,14 @@ def window_products(site_id: str, min_nm: float, max_nm: float) -> list[Product]
 
 
 def ensure_windows(data: DataDir, site_id: str, min_nm: float, max_nm: float, *,
-                   progress: Progress | None = None, jobs: int = 1) -> list[dict[str, Any]]:
+                   progress: Progress | None = None, jobs: int = 1) -> list[BuiltProduct]:
     """Build what a windowed site lacks over a range: its GDAS PWV first, then its 12 windows.
 
     Idempotent (built products are kept; ``build_products``).  ``progress(product_id,
     fraction, message)`` hears every builder.  Returns the products built now.
     """
     site = get_site(site_id)
-    built: list[dict[str, Any]] = []
+    built: list[BuiltProduct] = []
     if site.pwv_source == "gdas":
         built += build_products([site_pwv_product(site.id)], data, progress=progress)
     built += build_products(window_products(site_id, min_nm, max_nm), data, jobs=jobs, progress=progress)

@@ -20,6 +20,7 @@ import tempfile
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypedDict, cast
 
 from engine.data.layout import DataDir
 from engine.data.registry import Source
@@ -37,6 +38,14 @@ __all__ = [
 
 Progress = Callable[[float, str], None]
 _MARKER = ".extracted.json"
+
+
+class _Extracted(TypedDict):
+    """The marker ``.extracted.json`` of a source's extracted folder."""
+
+    #: the archive's sha256: a folder extracted from another pin is extracted again
+    sha256: str
+    members: list[str]
 
 
 class FetchError(RuntimeError):
@@ -197,7 +206,8 @@ def extract_source(source: Source, data: DataDir, progress: Progress = _noop) ->
     tmp = Path(tempfile.mkdtemp(prefix=f".{source.id}-", dir=final.parent))
     try:
         _extract(archive, names, tmp)
-        write_json_atomic(tmp / _MARKER, {"sha256": source.sha256, "members": sorted(names)})
+        marker: _Extracted = {"sha256": source.sha256, "members": sorted(names)}
+        write_json_atomic(tmp / _MARKER, marker)
         if final.exists():
             shutil.rmtree(final)
         tmp.rename(final)
@@ -211,7 +221,7 @@ def extract_source(source: Source, data: DataDir, progress: Progress = _noop) ->
 def source_state(source: Source, data: DataDir) -> str:
     """``extracted``, ``downloaded``, or ``missing``."""
     marker = data.raw(source.id) / _MARKER
-    if marker.exists() and read_json(marker).get("sha256") == source.sha256:
+    if marker.exists() and cast(_Extracted, read_json(marker)).get("sha256") == source.sha256:
         return "extracted"
     if (data.downloads / source.filename).exists():
         return "downloaded"

@@ -40,7 +40,7 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Protocol, TypeAlias, TypedDict, cast
 
 from engine._version import __version__
 from engine.data.fetch import ensure_source, source_state
@@ -52,8 +52,15 @@ __all__ = [
     "GROUPS",
     "ONLINE_GROUPS",
     "BuildContext",
+    "BuiltProduct",
+    "MissingProductStatus",
+    "PresentProductStatus",
     "Product",
     "ProductError",
+    "ProductSidecar",
+    "ProductStatus",
+    "ProgressQueue",
+    "SourceStatus",
     "all_products",
     "build_products",
     "product_status",
@@ -87,6 +94,88 @@ class ProductError(RuntimeError):
 
     def __reduce__(self) -> tuple[type, tuple[str, str]]:  # picklable across worker processes
         return (type(self), (self.product_id, self.message))
+
+
+class ProductSidecar(TypedDict):
+    """A built product's ``<file>.json`` sidecar, as :func:`build_products` writes it."""
+
+    id: str
+    #: :meth:`Product.key` at build time: the product is built while it still matches
+    key: str
+    sha256: str
+    #: source id -> the pinned sha256 it was built from
+    sources: dict[str, str]
+    params: dict[str, object]
+    engine_version: str
+    built_at: str
+    build_seconds: float
+    #: the metadata the builder returned (its own ``TypedDict``; ``route``: how it was made)
+    meta: Mapping[str, object]
+
+
+class _ProductInfo(TypedDict):
+    id: str
+    group: str
+    path: str
+    sources: list[str]
+    description: str
+    limitations: str
+
+
+class MissingProductStatus(_ProductInfo):
+    """The status of a product without its file or sidecar (:func:`product_status`)."""
+
+    state: Literal["missing"]
+
+
+class _Route(TypedDict, total=False):
+    #: the builder's ``route`` entry, as its sidecar holds it (absent: none recorded)
+    route: object
+
+
+class PresentProductStatus(_ProductInfo, _Route):
+    """The status of a product with its file and sidecar (:func:`product_status`).
+
+    ``built`` while its sidecar's key matches :meth:`Product.key`, else ``stale``.
+    """
+
+    state: Literal["built", "stale"]
+    sha256: str | None
+    size_bytes: int
+    built_at: str | None
+    engine_version: str | None
+
+
+#: one product's state for ``data status``: :func:`product_status`
+ProductStatus: TypeAlias = MissingProductStatus | PresentProductStatus
+
+
+class SourceStatus(TypedDict):
+    """One pinned source's state for ``data status`` (:func:`source_status`)."""
+
+    id: str
+    distribution: str
+    filename: str
+    sha256: str
+    size_bytes: int
+    #: ``extracted``, ``downloaded`` or ``missing``
+    state: str
+    description: str
+    citation: str
+    limitations: str
+
+
+class BuiltProduct(TypedDict):
+    """A product :func:`build_products` built: its id and the sha256 of its file."""
+
+    id: str
+    sha256: str
+
+
+class ProgressQueue(Protocol):
+    """Where a builder's progress goes: a manager's queue across processes, or a forwarder."""
+
+    def put(self, item: tuple[str, float, str], /) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -134,7 +223,7 @@ class Product:
     group: str
     relpath: str
     sources: tuple[str, ...]
-    builder: Callable[[BuildContext], Mapping[str, Any]]
+    builder: Callable[[BuildContext], Mapping[str, object]]
     params: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
     limitations: str = ""
@@ -176,12 +265,12 @@ def _sidecar(path: Path) -> Path:
     return path.with_name(path.name + ".json")
 
 
-def product_status(product: Product, data: DataDir) -> dict[str, Any]:
+def product_status(product: Product, data: DataDir) -> ProductStatus:
     """State of one product: ``built``, ``stale`` or ``missing``, with its sidecar."""
     product = resolve_product(product, data)
     path = data.product(product.relpath)
     side = _sidecar(path)
-    info: dict[str, Any] = {
+    info: _ProductInfo = {
         "id": product.id,
         "group": product.group,
         "path": str(path),
@@ -191,12 +280,13 @@ def product_status(product: Product, data: DataDir) -> dict[str, Any]:
     }
     if not (path.exists() and side.exists()):
         return {**info, "state": "missing"}
-    meta = read_json(side)
-    state = "built" if meta.get("key") == product.key() else "stale"
+    meta = cast(ProductSidecar, read_json(side))
+    state: Literal["built", "stale"] = "built" if meta.get("key") == product.key() else "stale"
     route = (meta.get("meta") or {}).get("route")
+    recorded: _Route = {"route": route} if route is not None else {}
     return {
         **info,
-        **({"route": route} if route is not None else {}),
+        **recorded,
         "state": state,
         "sha256": meta.get("sha256"),
         "size_bytes": path.stat().st_size,
@@ -221,7 +311,7 @@ def verify_product(product: Product, data: DataDir) -> bool:
     side = _sidecar(path)
     try:
         st = path.stat()
-        expected = read_json(side).get("sha256")
+        expected = cast(ProductSidecar, read_json(side)).get("sha256")
     except (OSError, ValueError):
         return False
     stamp = (str(path), st.st_size, st.st_mtime_ns)
@@ -238,7 +328,7 @@ def verify_product(product: Product, data: DataDir) -> bool:
     return False
 
 
-def source_status(source: Source, data: DataDir) -> dict[str, Any]:
+def source_status(source: Source, data: DataDir) -> SourceStatus:
     """State of one pinned source, for ``data status``."""
     return {
         "id": source.id,
@@ -271,7 +361,7 @@ def require_product(product: Product, data: DataDir) -> Path:
     return data.product(product.relpath)
 
 
-def _run_builder(product: Product, data: DataDir, queue: Any | None) -> dict[str, Any]:
+def _run_builder(product: Product, data: DataDir, queue: ProgressQueue | None) -> BuiltProduct:
     """Build one product (runs in a worker process when ``--jobs`` > 1)."""
 
     def report(fraction: float, message: str) -> None:
@@ -288,20 +378,18 @@ def _run_builder(product: Product, data: DataDir, queue: Any | None) -> dict[str
         if not tmp.exists() or tmp.stat().st_size == 0:
             raise ProductError(product.id, f"builder {product.builder.__qualname__} wrote no output")
         digest = sha256_file(tmp)
-    write_json_atomic(
-        _sidecar(final),
-        {
-            "id": product.id,
-            "key": product.key(),
-            "sha256": digest,
-            "sources": {s: SOURCES[s].sha256 for s in product.sources},
-            "params": dict(product.params),
-            "engine_version": __version__,
-            "built_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "build_seconds": round(time.perf_counter() - t0, 3),
-            "meta": meta,
-        },
-    )
+    sidecar: ProductSidecar = {
+        "id": product.id,
+        "key": product.key(),
+        "sha256": digest,
+        "sources": {s: SOURCES[s].sha256 for s in product.sources},
+        "params": dict(product.params),
+        "engine_version": __version__,
+        "built_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "build_seconds": round(time.perf_counter() - t0, 3),
+        "meta": meta,
+    }
+    write_json_atomic(_sidecar(final), sidecar)
     report(1.0, "built")
     return {"id": product.id, "sha256": digest}
 
@@ -313,7 +401,7 @@ def build_products(
     jobs: int = 1,
     force: bool = False,
     progress: Progress | None = None,
-) -> list[dict[str, Any]]:
+) -> list[BuiltProduct]:
     """Build every product that is missing or stale; idempotent.
 
     Sources are fetched first (serially: downloads are I/O-bound and share the
@@ -338,10 +426,10 @@ def build_products(
         return [_run_builder(p, data, queue) for p in todo]
     import multiprocessing as mp
 
-    built: list[dict[str, Any]] = []
+    built: list[BuiltProduct] = []
     with mp.Manager() as manager, ProcessPoolExecutor(max_workers=jobs) as pool:
         q = manager.Queue()
-        pending: set[Future[dict[str, Any]]] = {pool.submit(_run_builder, p, data, q) for p in todo}
+        pending: set[Future[BuiltProduct]] = {pool.submit(_run_builder, p, data, q) for p in todo}
         while pending:
             done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             while not q.empty():

@@ -16,10 +16,11 @@ import os
 import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from engine.jsontypes import JSONObject, JSONValue
 
 __all__ = [
     "atomic_path",
@@ -59,7 +60,7 @@ def atomic_path(final: Path, suffix: str = "") -> Iterator[Path]:
             tmp_path.unlink()
 
 
-def save_arrays(path: Path, arrays: Mapping[str, NDArray[Any]], meta: Mapping[str, object]) -> None:
+def save_arrays(path: Path, arrays: Mapping[str, NDArray[np.generic]], meta: Mapping[str, object]) -> None:
     """Write ``arrays`` to a compressed ``.npz`` and ``meta`` into it as JSON, atomically."""
     payload = {k: np.asarray(v) for k, v in arrays.items()}
     payload["__meta__"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
@@ -69,11 +70,16 @@ def save_arrays(path: Path, arrays: Mapping[str, NDArray[Any]], meta: Mapping[st
             np.savez_compressed(fh, allow_pickle=False, **payload)
 
 
-def load_arrays(path: Path) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
-    """Read a file written by :func:`save_arrays`; arrays are read-only."""
+def load_arrays(path: Path) -> tuple[dict[str, NDArray[np.generic]], JSONObject]:
+    """Read a file written by :func:`save_arrays`; arrays are read-only.
+
+    The metadata is the JSON object :func:`save_arrays` wrote; its reader states the
+    shape it expects (the product's ``TypedDict``).
+    """
     # our own file handle: closed even when numpy fails on a damaged file
+    meta: JSONObject
     with open(Path(path), "rb") as fh, np.load(fh, allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files if k != "__meta__"}
+        arrays: dict[str, NDArray[np.generic]] = {k: npz[k] for k in npz.files if k != "__meta__"}
         meta = json.loads(bytes(npz["__meta__"]).decode()) if "__meta__" in npz.files else {}
     for a in arrays.values():
         a.setflags(write=False)
@@ -85,8 +91,10 @@ def write_json_atomic(path: Path, obj: object) -> None:
         tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
 
 
-def read_json(path: Path) -> Any:
-    return json.loads(Path(path).read_text())
+def read_json(path: Path) -> JSONValue:
+    """The JSON value in the file at ``path`` (its reader states the shape it expects)."""
+    value: JSONValue = json.loads(Path(path).read_text())
+    return value
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:

@@ -36,12 +36,16 @@ import tempfile
 from collections.abc import Collection, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, TypedDict, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from engine.data.store import load_arrays, read_json, sha256_file
+from engine.jsontypes import JSONObject
+
+if TYPE_CHECKING:
+    from engine.data.products import ProductSidecar
 
 __all__ = ["FORMAT", "UnpackedError", "orphaned_copies", "product_arrays", "small_pages", "unpacked_dir"]
 
@@ -79,12 +83,49 @@ FORMAT = 1
 MMAP_MIN_BYTES = 1 << 16
 
 
-class UnpackedError(ValueError):
-    """An unpacked copy that does not match its manifest (rebuilt by :func:`product_arrays`)."""
+#: the arrays and metadata of a product, as :func:`~engine.data.store.load_arrays` reads them
+Arrays = dict[str, NDArray[np.generic]]
 
-    def __init__(self, message: str, **values: Any) -> None:
+
+class ArraySpec(TypedDict):
+    """One array of an unpacked copy, in its manifest."""
+
+    dtype: str
+    shape: list[int]
+    file_bytes: int
+
+
+class Manifest(TypedDict):
+    """``manifest.json`` of an unpacked copy (written last: the copy is complete)."""
+
+    format: int
+    sha256: str
+    #: the ``.npz`` it was unpacked from
+    source: str
+    arrays: dict[str, ArraySpec]
+    #: the ``.npz``'s metadata
+    meta: JSONObject
+
+
+class UnpackedError(ValueError):
+    """An unpacked copy that does not match its manifest (rebuilt by :func:`product_arrays`).
+
+    ``values`` holds what did not match (the manifest's sha256, an array's name, the
+    expected and actual checksums).
+    """
+
+    def __init__(self, message: str, **values: str | None) -> None:
         super().__init__(message)
         self.values = values
+
+
+class _ChecksumMismatch(UnpackedError):
+    """The ``.npz`` does not have the sha256 its sidecar records: no copy; its arrays as read."""
+
+    def __init__(self, message: str, arrays: Arrays, meta: JSONObject, **values: str | None) -> None:
+        super().__init__(message, **values)
+        self.arrays = arrays
+        self.meta = meta
 
 
 def unpacked_dir(cache_root: Path, sha256: str) -> Path:
@@ -92,13 +133,13 @@ def unpacked_dir(cache_root: Path, sha256: str) -> Path:
     return Path(cache_root) / "unpacked" / sha256
 
 
-def _open(folder: Path, sha256: str) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
+def _open(folder: Path, sha256: str) -> tuple[Arrays, JSONObject]:
     """The arrays of an unpacked copy; raises (``OSError``, ``ValueError``) when it is unsound."""
-    manifest = read_json(folder / "manifest.json")
+    manifest = cast(Manifest, read_json(folder / "manifest.json"))
     if manifest.get("format") != FORMAT or manifest.get("sha256") != sha256:
         raise UnpackedError(f"{folder}: manifest of another product or format",
                             manifest=manifest.get("sha256"))
-    arrays: dict[str, NDArray[Any]] = {}
+    arrays: Arrays = {}
     for name, spec in manifest["arrays"].items():
         p = folder / f"{name}.npy"
         dtype, shape = np.dtype(spec["dtype"]), tuple(spec["shape"])
@@ -115,23 +156,23 @@ def _open(folder: Path, sha256: str) -> tuple[dict[str, NDArray[Any]], dict[str,
     return arrays, dict(manifest["meta"])
 
 
-def _write(npz: Path, sha256: str, folder: Path) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
+def _write(npz: Path, sha256: str, folder: Path) -> tuple[Arrays, JSONObject]:
     """Unpack ``npz`` into ``folder`` (atomically); returns the arrays read from the ``.npz``."""
     arrays, meta = load_arrays(npz)
     actual = sha256_file(npz)
     if actual != sha256:  # the sidecar does not describe this file: derive nothing from it
-        raise UnpackedError(f"{npz}: sha256 {actual}, its sidecar records {sha256}; rebuild the product "
-                            "(`telluric-rv data build`)", expected=sha256, actual=actual, arrays=arrays,
-                            meta=meta)
+        raise _ChecksumMismatch(f"{npz}: sha256 {actual}, its sidecar records {sha256}; rebuild the product "
+                                "(`telluric-rv data build`)", arrays, meta, expected=sha256, actual=actual)
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{sha256}.", dir=folder.parent))
     try:
-        spec: dict[str, Any] = {}
+        spec: dict[str, ArraySpec] = {}
         for name, a in arrays.items():
             p = tmp / f"{name}.npy"
             np.save(p, a, allow_pickle=False)
             spec[name] = {"dtype": a.dtype.str, "shape": list(a.shape), "file_bytes": p.stat().st_size}
-        manifest = {"format": FORMAT, "sha256": sha256, "source": str(npz), "arrays": spec, "meta": meta}
+        manifest: Manifest = {"format": FORMAT, "sha256": sha256, "source": str(npz), "arrays": spec,
+                              "meta": meta}
         (tmp / "manifest.json").write_text(json.dumps(manifest, sort_keys=True))
         os.chmod(tmp, 0o777 & ~_umask())
         try:
@@ -158,14 +199,14 @@ def _drop_earlier_builds(folder: Path, npz: Path) -> None:
         if other == folder or other.name.startswith(".") or not other.is_dir():
             continue
         try:
-            if read_json(other / "manifest.json").get("source") == str(npz):
+            if cast(Manifest, read_json(other / "manifest.json")).get("source") == str(npz):
                 shutil.rmtree(other, ignore_errors=True)
         except (OSError, ValueError):
             continue
 
 
 def product_arrays(npz: Path, cache_root: Path, sha256: str | None = None
-                   ) -> tuple[Mapping[str, NDArray[Any]], dict[str, Any]]:
+                   ) -> tuple[Mapping[str, NDArray[np.generic]], JSONObject]:
     """The arrays and metadata of a built product, memory-mapped from its unpacked copy.
 
     Parameters
@@ -192,7 +233,7 @@ def product_arrays(npz: Path, cache_root: Path, sha256: str | None = None
     npz = Path(npz)
     if sha256 is None:
         try:
-            sha256 = read_json(npz.with_name(npz.name + ".json")).get("sha256")
+            sha256 = cast("ProductSidecar", read_json(npz.with_name(npz.name + ".json"))).get("sha256")
         except (OSError, ValueError):
             sha256 = None
     if not sha256:  # no sidecar checksum: nothing to address a copy by
@@ -208,9 +249,9 @@ def product_arrays(npz: Path, cache_root: Path, sha256: str | None = None
         shutil.rmtree(folder, ignore_errors=True)
     try:
         _write(npz, sha256, folder)
-    except UnpackedError as exc:
+    except _ChecksumMismatch as exc:
         log.warning("%s: no unpacked copy made", exc)
-        return exc.values["arrays"], exc.values["meta"]
+        return exc.arrays, exc.meta
     except OSError as exc:  # a read-only or full data directory: read the .npz as it is
         log.warning("cannot write the unpacked copy of %s (%s): reading the .npz", npz, exc)
         return load_arrays(npz)

@@ -38,14 +38,16 @@ import zipfile
 import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NotRequired, TypedDict, TypeVar, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 from engine.data.store import load_arrays, read_json, save_arrays, write_json_atomic
+from engine.jsontypes import JSONObject, JSONValue
 from engine.sim.config import SimulationConfig
 from engine.sim.execution.task import OrderResult
-from engine.sim.result import SimulationResult
+from engine.sim.result import FloatArray, SimulationResult
 from engine.sim.setup.nights import Nights
 
 __all__ = ["CORRUPT_ERRORS", "CorruptHook", "OrderCache", "ResultCache"]
@@ -57,6 +59,44 @@ CORRUPT_ERRORS: tuple[type[BaseException], ...] = (
 
 #: ``on_corrupt(path, moved_to, error)``
 CorruptHook = Callable[[Path, Path, BaseException], None]
+#: the arrays of an entry, as :func:`~engine.data.store.load_arrays` reads them
+Arrays = Mapping[str, NDArray[np.generic]]
+_T = TypeVar("_T")
+
+
+class _ResultMeta(TypedDict):
+    """The metadata of a whole simulation's entry ``<key>.npz``."""
+
+    key: str
+    #: :meth:`SimulationConfig.physics`
+    config: dict[str, object]
+    methods: list[str]
+    provenance: NotRequired[dict[str, object]]
+    warnings: NotRequired[list[str]]
+
+
+class _Manifest(TypedDict):
+    """``<key>.json``: what a simulation key stands for (:meth:`ResultCache.put_manifest`)."""
+
+    key: str
+    config: dict[str, object]
+    #: the data checksums of the key
+    data: dict[str, str]
+
+
+class _OrderMeta(TypedDict):
+    """The metadata of a per-order entry: the fields of an order result that are no arrays."""
+
+    #: mapping field -> its non-array entries (its arrays are stored as ``<field>__<key>``)
+    maps: dict[str, dict[str, JSONValue]]
+    scalars: dict[str, JSONValue]
+    #: ``OrderResult.issues`` as lists
+    issues: NotRequired[list[list[str | int]]]
+
+
+class _NightsMeta(TypedDict):
+    #: the description of the inputs the nights came from
+    inputs: str
 
 
 def _quarantine(p: Path, error: BaseException, on_corrupt: CorruptHook | None) -> Path | None:
@@ -71,7 +111,7 @@ def _quarantine(p: Path, error: BaseException, on_corrupt: CorruptHook | None) -
     return aside
 
 
-def _read(p: Path, on_corrupt: CorruptHook | None, build: Callable[[Any, Any], Any]) -> Any | None:
+def _read(p: Path, on_corrupt: CorruptHook | None, build: Callable[[Arrays, JSONObject], _T]) -> _T | None:
     """``build(arrays, meta)`` of the entry at ``p``; ``None`` when absent or corrupt (moved aside)."""
     if not p.exists():
         return None
@@ -135,29 +175,33 @@ class ResultCache:
         return _quarantine(self.path(key), error, self.on_corrupt)
 
     @staticmethod
-    def _result(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> SimulationResult:
-        rv = {m: arrays[f"rv__{m}"] for m in meta["methods"]}
+    def _result(arrays: Arrays, stored: JSONObject) -> SimulationResult:
+        meta = cast(_ResultMeta, stored)
+        # every array of the entry is float64 but the nights' day and month (int64) and extras
+        floats = cast(Mapping[str, FloatArray], arrays)
+        rv = {m: floats[f"rv__{m}"] for m in meta["methods"]}
         extras = {k[len("extra__"):]: v for k, v in arrays.items() if k.startswith("extra__")}
         config = SimulationConfig.from_physics(meta["config"])
         # per-order RMS stored with the result: the first range query needs no pass over nights
-        memo = {(m, config.rms_about): arrays[f"rms__{m}"] for m in meta["methods"] if f"rms__{m}" in arrays}
+        memo = {(m, config.rms_about): floats[f"rms__{m}"] for m in meta["methods"] if f"rms__{m}" in arrays}
         return SimulationResult(
             config=config, key=str(meta["key"]),
-            order_min_nm=arrays["order_min_nm"], order_max_nm=arrays["order_max_nm"],
-            order_center_nm=arrays["order_center_nm"], photon_sigma_snr1_m_s=arrays["photon_sigma_snr1_m_s"],
-            night_day=arrays["night_day"], night_month=arrays["night_month"], airmass=arrays["airmass"],
-            pwv_mm=arrays["pwv_mm"], bc_km_s=arrays["bc_km_s"], rv_m_s=rv, extras=extras,
+            order_min_nm=floats["order_min_nm"], order_max_nm=floats["order_max_nm"],
+            order_center_nm=floats["order_center_nm"], photon_sigma_snr1_m_s=floats["photon_sigma_snr1_m_s"],
+            night_day=cast(NDArray[np.int64], arrays["night_day"]),
+            night_month=cast(NDArray[np.int64], arrays["night_month"]), airmass=floats["airmass"],
+            pwv_mm=floats["pwv_mm"], bc_km_s=floats["bc_km_s"], rv_m_s=rv, extras=extras,
             provenance=meta.get("provenance", {}), warnings=tuple(meta.get("warnings", ())), _memo=memo,
         )
 
     def put(self, result: SimulationResult) -> Path:
         """Store a result atomically; returns its path."""
         p = self.path(result.key)
-        arrays: dict[str, np.ndarray] = {f: np.asarray(getattr(result, f)) for f in _FIELDS}
+        arrays: dict[str, NDArray[np.generic]] = {f: np.asarray(getattr(result, f)) for f in _FIELDS}
         arrays.update({f"rv__{m}": np.asarray(v) for m, v in result.rv_m_s.items()})
         arrays.update({f"extra__{k}": np.asarray(v) for k, v in result.extras.items()})
         arrays.update({f"rms__{m}": np.asarray(result.rms_m_s(m)) for m in result.rv_m_s})
-        meta = {
+        meta: _ResultMeta = {
             "key": result.key,
             "config": result.config.physics(),
             "methods": list(result.rv_m_s),
@@ -172,24 +216,25 @@ class ResultCache:
         key = config.key(checksums)
         path = self.root / f"{key}.json"
         if not path.exists():
-            write_json_atomic(path, {"key": key, "config": config.physics(), "data": dict(checksums)})
+            manifest: _Manifest = {"key": key, "config": config.physics(), "data": dict(checksums)}
+            write_json_atomic(path, manifest)
 
     def manifest(self, key: str) -> tuple[SimulationConfig, dict[str, str]] | None:
         """The configuration and data checksums of ``key`` (from :meth:`put_manifest`), or None."""
         path = self.path(key).with_suffix(".json")
         if not path.exists():
             return None
-        doc = read_json(path)
+        doc = cast(_Manifest, read_json(path))
         return SimulationConfig.from_physics(doc["config"]), dict(doc["data"])
 
 
 _NIGHT_FIELDS = tuple(f.name for f in dataclasses.fields(Nights))
 
 
-def _order_arrays(r: OrderResult) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+def _order_arrays(r: OrderResult) -> tuple[dict[str, NDArray[np.generic]], _OrderMeta]:
     """An order result as npz arrays + JSON meta (every field, by its kind)."""
-    arrays: dict[str, np.ndarray] = {}
-    meta: dict[str, Any] = {"maps": {}, "scalars": {}}
+    arrays: dict[str, NDArray[np.generic]] = {}
+    meta: _OrderMeta = {"maps": {}, "scalars": {}}
     for f in dataclasses.fields(r):
         if f.name == "index":
             continue
@@ -210,13 +255,15 @@ def _order_arrays(r: OrderResult) -> tuple[dict[str, np.ndarray], dict[str, Any]
     return arrays, meta
 
 
-def _order_from(index: int, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> OrderResult:
+def _order_from(index: int, arrays: Arrays, stored: JSONObject) -> OrderResult:
+    meta = cast(_OrderMeta, stored)
+    # the fields' values as stored: OrderResult's own types (checked by the tests' round trips)
     kw: dict[str, Any] = {"index": index}
     for f in dataclasses.fields(OrderResult):
         if f.name in arrays:
             kw[f.name] = arrays[f.name]
         elif f.name in meta["maps"]:
-            m = dict(meta["maps"][f.name])
+            m: dict[str, object] = dict(meta["maps"][f.name])
             prefix = f"{f.name}__"
             m.update({k[len(prefix):]: a for k, a in arrays.items() if k.startswith(prefix)})
             kw[f.name] = m
@@ -224,6 +271,15 @@ def _order_from(index: int, arrays: Mapping[str, np.ndarray], meta: Mapping[str,
             kw[f.name] = meta["scalars"][f.name]
     kw["issues"] = tuple(tuple(i) for i in meta.get("issues", ()))
     return OrderResult(**kw)
+
+
+def _nights_from(arrays: Arrays, stored: JSONObject) -> tuple[Nights, str]:
+    """The nights of an entry (days and months int64, the rest float64) and their inputs' description."""
+    days = cast(Mapping[str, NDArray[np.int64]], arrays)
+    floats = cast(Mapping[str, FloatArray], arrays)
+    nights = Nights(day=days["day"], month=days["month"], airmass=floats["airmass"], pwv_mm=floats["pwv_mm"],
+                    bc_km_s=floats["bc_km_s"], hour_angle_h=floats["hour_angle_h"])
+    return nights, str(cast(_NightsMeta, stored).get("inputs", ""))
 
 
 class OrderCache:
@@ -266,16 +322,15 @@ class OrderCache:
         return _read(
             self.root / f"nights-{key}.npz",
             self.on_corrupt,
-            lambda arrays, meta: (
-                Nights(**{f: arrays[f] for f in _NIGHT_FIELDS}), str(meta.get("inputs", ""))
-            ),
+            _nights_from,
         )
 
     def put_nights(self, key: str, nights: Nights, description: str) -> None:
         if not _KEY.match(key):
             raise ValueError(f"key={key!r}: not a nights key")
         arrays = {f: np.asarray(getattr(nights, f)) for f in _NIGHT_FIELDS}
-        save_arrays(self.root / f"nights-{key}.npz", arrays, {"inputs": description})
+        stored: _NightsMeta = {"inputs": description}
+        save_arrays(self.root / f"nights-{key}.npz", arrays, stored)
 
     @contextlib.contextmanager
     def claim(self, keys: Sequence[str]) -> Iterator[list[str]]:

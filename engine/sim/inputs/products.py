@@ -104,7 +104,7 @@ def data_checksums(config: SimulationConfig, data: DataDir) -> dict[str, str]:
             out[p.id] = "key:" + resolve_product(p, data).key()
             continue
         st = product_status(p, data)
-        if st.get("state") == "built" and st.get("sha256"):
+        if st["state"] == "built" and st.get("sha256"):
             out[p.id] = str(st["sha256"])
             out.update(route_checksums(st))
     return out
