@@ -34,7 +34,6 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -189,7 +188,7 @@ def ondemand_star(data: DataDir, preset: StarPreset, min_nm: float, max_nm: floa
                     normalisation=ONDEMAND_NORMALISATION, out_min_nm=min_nm, out_max_nm=max_nm, meta=meta)
 
 
-def built_stars(data: DataDir) -> list[dict[str, Any]]:
+def built_stars(data: DataDir) -> list[dict[str, object]]:
     """The stars synthesised so far, by parameters: one entry per ``star.json`` with its segment count."""
     out = []
     for manifest in sorted(data.product(_SEGMENT_DIR).glob("*/star.json")):

@@ -48,7 +48,7 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +56,9 @@ from numpy.typing import NDArray
 from engine.grid import LogGrid
 from engine.stars.linemake import LIST_FILES, LineArrays, read_linemake
 from engine.stars.marcs import MarcsGrid, MarcsModel, interpolate_model
+
+if TYPE_CHECKING:
+    from engine.stars.products import SynthesisParams
 
 __all__ = [
     "SYNTHESIS_VERSION",
@@ -126,7 +129,7 @@ class SynthesisSettings:
     line_files: tuple[str, ...] = LIST_FILES
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> SynthesisSettings:
+    def from_params(cls, params: SynthesisParams) -> SynthesisSettings:
         """Settings from JSON-like parameters (a product's ``synthesis``; lists for tuples).
 
         Missing names take the defaults.
@@ -258,7 +261,7 @@ def synthesize_segment(
     # keeps SME's continuum next to the flux; pysme has no type information, so its
     # Synthesizer is Any to mypy (disallow_subclassing_any)
     class _Capture(Synthesizer):  # type: ignore[misc]
-        def synthesize_segment(self, sme: object, segment: int, *args: Any, **kwargs: Any) -> Any:
+        def synthesize_segment(self, sme: object, segment: int, *args: object, **kwargs: object) -> object:
             out = super().synthesize_segment(sme, segment, *args, **kwargs)
             captured.append((np.array(out[0]), np.array(out[2])))
             return out
@@ -299,7 +302,8 @@ def synthesize_segment(
     return flux, cont
 
 
-def _segment_task(args: tuple[Any, ...]) -> tuple[int, int, str]:
+def _segment_task(args: tuple[MarcsModel, LineArrays, int, int, SynthesisSettings, str]
+                  ) -> tuple[int, int, str]:
     model, lines, i0, i1, settings, path = args
     grid = LogGrid(start=i0, n=i1 - i0, step=settings.synth_step)
     flux, cont = synthesize_segment(model, lines, grid.wavelength_nm(), settings)
@@ -390,8 +394,8 @@ def synthesize(
                              continuum=np.concatenate(cont_parts), meta=meta)
 
 
-def _run_segments(tasks: list[tuple[Any, ...]], done: int, total: int, step: float, workers: int,
-                  sme_home: Path, report: Progress) -> None:
+def _run_segments(tasks: list[tuple[MarcsModel, LineArrays, int, int, SynthesisSettings, str]], done: int,
+                  total: int, step: float, workers: int, sme_home: Path, report: Progress) -> None:
     """Synthesise ``tasks`` in a pool of SME processes, the heaviest (most lines) first."""
     tasks.sort(key=lambda t: -len(t[1]))  # for a balanced pool
     with ProcessPoolExecutor(max_workers=max(1, workers), initializer=prepare_sme_process,
