@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, TypedDict, Unpack
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,9 +44,13 @@ from engine.sim.budgets import budget
 from engine.sim.result import BudgetError, SimulationResult
 from engine.sim.setup.ranges import WavelengthRange
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 __all__ = [
-    "DAYS_PER_YEAR", "HOSTS", "Periodogram", "PeriodogramPeak", "PlanetSignal", "SineFit", "as_mapping",
-    "fit_sine", "nightly_series", "periodogram", "planet_signal", "range_periodogram",
+    "DAYS_PER_YEAR", "HOSTS", "Periodogram", "PeriodogramOptions", "PeriodogramPeak", "PlanetSignal",
+    "SineFit", "as_mapping", "fit_sine", "nightly_series", "periodogram", "planet_signal",
+    "range_periodogram",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -219,6 +223,15 @@ class Periodogram:
                 f"(false-alarm probability {b.fap:.2g})")
 
 
+class PeriodogramOptions(TypedDict, total=False):
+    """The keyword options of :func:`periodogram` (for :func:`range_periodogram`)."""
+
+    min_period_d: float
+    max_period_d: float | None
+    samples_per_peak: int
+    n_harmonics: int
+
+
 def periodogram(t_d: FloatArray, v_m_s: FloatArray, *, min_period_d: float = 2.0,
                 max_period_d: float | None = None, samples_per_peak: int = 20,
                 n_harmonics: int = 3) -> Periodogram:
@@ -309,7 +322,7 @@ def nightly_series(result: SimulationResult, wr: WavelengthRange, method: str, *
 
 
 def range_periodogram(result: SimulationResult, wr: WavelengthRange, method: str, *,
-                      snr_weights: float = 400.0, **kw: Any) -> Periodogram:
+                      snr_weights: float = 400.0, **kw: Unpack[PeriodogramOptions]) -> Periodogram:
     """:func:`periodogram` of the nightly weighted RV of ``method`` over ``wr`` (times: night day)."""
     v = nightly_series(result, wr, method, snr_weights=snr_weights)
     return periodogram(np.asarray(result.night_day, dtype=np.float64), v, **kw)
@@ -324,11 +337,11 @@ def range_periodogram(result: SimulationResult, wr: WavelengthRange, method: str
 # ----------------------------------------------------------------------------- chromatic index
 
 
-def as_mapping(obj: Any) -> Mapping[str, Any]:
+def as_mapping(obj: DataclassInstance | type[DataclassInstance]) -> Mapping[str, object]:
     """A frozen result as plain values (tuples, floats; arrays as lists) for JSON layers."""
     import dataclasses
 
-    out: dict[str, Any] = {}
+    out: dict[str, object] = {}
     for f in dataclasses.fields(obj):
         val = getattr(obj, f.name)
         if dataclasses.is_dataclass(val):

@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import SupportsFloat
 
 import numpy as np
 from numpy.typing import NDArray
@@ -168,7 +168,7 @@ class RangeBudget:
     nightly_rv_m_s: Mapping[str, FloatArray]
 
 
-def finite_or_none(x: float | np.floating[Any]) -> float | None:
+def finite_or_none(x: SupportsFloat) -> float | None:
     """``float(x)``, or ``None`` where it is not finite: for JSON outputs, which have no NaN."""
     v = float(x)
     return v if math.isfinite(v) else None

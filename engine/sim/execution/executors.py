@@ -36,12 +36,15 @@ import pickle
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Self, TypeVar, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, Self, TypeVar, runtime_checkable
 
 import numpy as np
 
 from engine.sim.execution.order import OrderGroup, run_order_group
 from engine.sim.execution.task import OrderResult, OrderTask
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 __all__ = [
     "NIGHT_ARRAYS", "ORDER_ARRAYS", "DaskExecutor", "GroupResults", "LocalExecutor", "OrderExecutor",
@@ -300,11 +303,11 @@ class DaskExecutor(_Executing):
     max_in_flight: int | None = None
     own_cluster: Any = None
     last_payload: dict[str, int] = field(default_factory=dict)
-    _client: Any = field(default=None, repr=False)
+    _client: Client | None = field(default=None, repr=False)
     _own_client: bool = field(default=False, repr=False)
 
     @property
-    def client(self) -> Any:
+    def client(self) -> Client:
         if self._client is None:
             from distributed import Client  # optional dependency, imported when used
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -128,7 +127,7 @@ def shares_atmosphere(a: OrderTask, b: OrderTask) -> bool:
     species, the mismatched fit's start strengths and the LSF operator are the same for
     both, whatever their stars.  Arrays are compared by identity first, then by value.
     """
-    def same(x: NDArray[Any], y: NDArray[Any]) -> bool:
+    def same(x: NDArray[np.generic], y: NDArray[np.generic]) -> bool:
         return x is y or (x.dtype == y.dtype and np.array_equal(x, y))
 
     def geom(t: OrderTask) -> tuple[float | int, ...]:

@@ -37,7 +37,7 @@ FloatArray = NDArray[np.float64]
 
 
 def _scales(nights: Nights, site: SiteTemplates, species: tuple[str, ...],
-            pwv_mm: NDArray[Any] | None = None) -> FloatArray:
+            pwv_mm: FloatArray | None = None) -> FloatArray:
     """``a_ns``: airmass for dry species, airmass x PWV / PWV_ref(month) for water (PWV: the
     night's, or ``pwv_mm``: the mismatched site's own, :mod:`engine.sim.inputs.pwv`)."""
     a = np.repeat(nights.airmass[:, None], len(species), axis=1)
@@ -48,7 +48,7 @@ def _scales(nights: Nights, site: SiteTemplates, species: tuple[str, ...],
 
 
 def _tau_block(site: SiteTemplates, species: tuple[str, ...], start: int, n: int
-               ) -> tuple[NDArray[Any], NDArray[np.int64]]:
+               ) -> tuple[NDArray[np.float32 | np.float64], NDArray[np.int64]]:
     """Distinct monthly optical-depth states of a native segment and each month's state.
 
     Returns ``tau`` of shape (n_states, n_species, n) (zeros for absent species; the

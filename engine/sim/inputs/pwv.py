@@ -14,7 +14,7 @@ mismatched site.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,7 +39,7 @@ def mismatch_pwv_mode(config: SimulationConfig) -> str:
 
 
 def mismatch_pwv_mm(config: SimulationConfig, month: NDArray[np.int64], true_pwv_mm: NDArray[np.float64],
-                    inputs: SimulationInputs) -> NDArray[Any]:
+                    inputs: SimulationInputs) -> NDArray[np.float64]:
     """PWV (mm) of the mismatched templates per night (module docstring).
 
     ``inputs.mismatch_pwv_samples_mm`` holds the mismatched site's climatology; inputs

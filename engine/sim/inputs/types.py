@@ -20,7 +20,7 @@ import hashlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -49,7 +49,10 @@ class InputsError(ValueError):
         self.values = values
 
 
-def _view(a: NDArray[Any], sl: slice) -> NDArray[Any]:
+_S = TypeVar("_S", bound=np.generic)
+
+
+def _view(a: NDArray[_S], sl: slice) -> NDArray[_S]:
     v = a[sl]
     v.setflags(write=False)
     return v
@@ -137,7 +140,7 @@ class SiteTemplates:
         """The templates restricted to ``[min_nm, max_nm]`` (exact slices; shared months stay shared)."""
         grid = self.grid.sub(min_nm, max_nm)
         sl = self.grid.slice_of(grid)
-        done: dict[int, Mapping[str, FloatArray]] = {}
+        done: dict[int, Mapping[str, NDArray[np.floating[Any]]]] = {}  # the type of tau's months
         taus = tuple(done.setdefault(id(m), {sp: _view(a, sl) for sp, a in m.items()}) for m in self.tau)
         return dataclasses.replace(self, grid=grid, tau=taus)
 
