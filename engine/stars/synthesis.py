@@ -48,7 +48,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +56,9 @@ from numpy.typing import NDArray
 from engine.grid import LogGrid
 from engine.stars.linemake import LIST_FILES, LineArrays, read_linemake
 from engine.stars.marcs import MarcsGrid, MarcsModel, interpolate_model
+
+if TYPE_CHECKING:
+    from engine.stars.products import SynthesisParams
 
 __all__ = [
     "SYNTHESIS_VERSION",
@@ -129,7 +132,7 @@ class SynthesisSettings:
     line_files: tuple[str, ...] = LIST_FILES
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> SynthesisSettings:
+    def from_params(cls, params: SynthesisParams) -> SynthesisSettings:
         """Settings from JSON-like parameters (a product's ``synthesis``; lists for tuples).
 
         Missing names take the defaults.
@@ -261,7 +264,7 @@ def synthesize_segment(
     # keeps SME's continuum next to the flux; pysme has no type information, so its
     # Synthesizer is Any to mypy (disallow_subclassing_any)
     class _Capture(Synthesizer):  # type: ignore[misc]
-        def synthesize_segment(self, sme: object, segment: int, *args: Any, **kwargs: Any) -> Any:
+        def synthesize_segment(self, sme: object, segment: int, *args: object, **kwargs: object) -> object:
             out = super().synthesize_segment(sme, segment, *args, **kwargs)
             captured.append((np.array(out[0]), np.array(out[2])))
             return out
