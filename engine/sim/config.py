@@ -25,6 +25,7 @@ from engine.atmosphere.sites import CUSTOM_PREFIX, SITES, get_site
 __all__ = [
     "AIRMASS_MODELS",
     "COVERAGE_FIELDS",
+    "DAYS_PER_CALENDAR_YEAR",
     "METHODS",
     "POSTPROCESS_FIELDS",
     "PWV_MODELS",
@@ -69,7 +70,9 @@ PWV_MODELS: tuple[str, ...] = ("nightly", "monthly_median")
 #: Fields added after caches existed: left out of the canonical physics (every key) while
 #: they hold these defaults, so configurations that do not use them keep their keys.
 _KEY_OMIT_AT_DEFAULT: dict[str, Any] = {"pwv_model": "nightly", "star_source": "synthesis",
-                                         "mismatch_pwv": "auto"}
+                                         "mismatch_pwv": "auto", "first_night_day": 0}
+#: Days of the nights model's calendar year (a non-leap year; ``first_night_day`` < this).
+DAYS_PER_CALENDAR_YEAR = 365
 #: PWV of the mismatched templates each night: ``"same_night"`` (the true night's PWV, mm),
 #: ``"own"`` (a draw from the mismatched site's own climatology of the month, its own stream),
 #: ``"auto"`` (the default: ``same_night`` for Maunakea, the studies' mismatched site, ``own``
@@ -118,6 +121,7 @@ class ConfigFields(TypedDict, total=False):
     resolving_power: float
     sampling_px_per_resel: float
     n_nights: int
+    first_night_day: int
     bc_amplitude_km_s: float
     seed: int
     min_nm: float
@@ -164,7 +168,16 @@ class SimulationConfig:
         is sampled without aliasing the stellar lines, and the value of modern
         stabilised spectrographs (ESPRESSO, NEID, EXPRES sample the FWHM by 3-4 px).
     n_nights : int
-        Nights simulated, one per day starting on 1 January.
+        Nights simulated, one per calendar day from ``first_night_day`` on.
+    first_night_day : int
+        The campaign's start: night ``d`` is calendar day ``first_night_day + d`` (0 = 1
+        January of a non-leap year; nights beyond day 364 continue into the next year).  Every
+        nights model reads the calendar day: the astropy geometry (the Sun, the target and the
+        BC at that date), the analytic model's seasonal hour-angle drift and BC sine, and the
+        month of the PWV draws.  Absent from :meth:`physics` at 0, so configurations from
+        1 January keep the keys they had before the field.  The service places a target's
+        campaign in its season (:func:`engine.sim.setup.nights.target_season`) when no start
+        is given.
     bc_amplitude_km_s : float
         Semi-amplitude A of the barycentric correction BC(d) = A sin(2 pi d/365.25 - pi/2).
         Fiducial 10.7 km/s (the studies); 30 km/s is the printed equation's value.
@@ -256,6 +269,7 @@ class SimulationConfig:
     resolving_power: float = 120_000.0
     sampling_px_per_resel: float = 3.0
     n_nights: int = 365
+    first_night_day: int = 0
     bc_amplitude_km_s: float = 10.7
     seed: int = 20220101
     min_nm: float = 350.0
@@ -303,6 +317,10 @@ class SimulationConfig:
         need(1.0 <= self.sampling_px_per_resel <= 10.0, "sampling_px_per_resel", "must be in [1, 10]")
         need(isinstance(self.n_nights, int) and 3 <= self.n_nights <= 3660, "n_nights",
              "must be an integer in [3, 3660]")
+        start, last = self.first_night_day, DAYS_PER_CALENDAR_YEAR - 1
+        need(isinstance(start, int) and not isinstance(start, bool) and 0 <= start <= last,
+             "first_night_day", f"must be an integer day of the year in [0, {last}] "
+             "(0 = 1 January, a non-leap calendar)")
         need(0.0 <= self.bc_amplitude_km_s <= 35.0, "bc_amplitude_km_s", "must be in [0, 35] km/s")
         need(0.0 < self.min_nm < self.max_nm, "min_nm", "need 0 < min_nm < max_nm")
         need(isinstance(self.n_orders, int) and self.n_orders >= 1, "n_orders", "must be an integer >= 1")

@@ -92,7 +92,9 @@ def test_target_not_up_at_night_in_the_simulated_season() -> None:
                            target_ra_deg=275.0, target_dec_deg=-30.0)
     with pytest.raises(ConfigError) as e:
         make_nights(cfg, analytic_inputs(cfg))
-    assert e.value.field == "target_ra_deg" and "0 of the 5 nights" in str(e.value)
+    # the start is the fault: the message names the season's start to give instead
+    assert e.value.field == "first_night_day" and "0 of the 5 nights from 2023-01-01" in str(e.value)
+    assert "instead (the target's season: 5 of 5 nights observable)" in str(e.value)
 
 
 def test_astropy_night_model_gets_its_own_keys() -> None:
