@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import itertools
 from typing import Annotated, Any, Literal, Self
 
@@ -138,7 +139,9 @@ class NightsModel(StrictModel):
     jitter, BC a sine of amplitude ``bc_amplitude_km_s``.  With ``target`` each night the
     target is observed at its highest altitude while the Sun is below -18 deg (astropy),
     at airmass at most ``max_airmass``, with its real barycentric correction; the nights
-    it cannot be observed are skipped (``nights_skipped`` in the response).
+    it cannot be observed are skipped (``nights_skipped`` in the response).  ``start`` moves
+    the campaign's first night (only the month and day count); with a target and no
+    ``start`` the nights are placed in the target's season (``nights_start`` in the response).
     """
 
     n_nights: int = Field(
@@ -169,6 +172,36 @@ class NightsModel(StrictModel):
         strict=True, default=2.0, gt=1.0, le=5.0,
         description="highest airmass observed (the analytic model clips its hour angle there)",
     )
+    start: str | None = Field(
+        default=None, pattern=r"^\d{4}-\d{2}-\d{2}$",
+        description="the campaign's first night, an ISO date YYYY-MM-DD: only its month and day are used "
+        "(the nights follow one non-leap calendar year, continuing into the next); omitted: 1 January, "
+        "or with a target the start that places the nights in its season (the response's nights_start); "
+        "422 naming nights.start when the target is observable on fewer than 3 of the nights",
+        json_schema_extra={"format": "date"}, examples=["2023-07-23"],
+    )
+
+    @field_validator("start")
+    @classmethod
+    def _calendar_day(cls, start: str | None) -> str | None:
+        if start is None:
+            return None
+        try:
+            day = datetime.date.fromisoformat(start)
+        except ValueError as exc:
+            raise ValueError(f"{start!r} is not a calendar date (YYYY-MM-DD): {exc}") from None
+        if (day.month, day.day) == (2, 29):
+            raise ValueError("the nights follow a non-leap calendar, which has no 29 February; give "
+                             "02-28 or 03-01")
+        return start
+
+    @property
+    def start_day(self) -> int | None:
+        """``start`` as a day of the year (0 = 1 January, non-leap calendar), or None."""
+        if self.start is None:
+            return None
+        d = datetime.date.fromisoformat(self.start)
+        return datetime.date(2023, d.month, d.day).timetuple().tm_yday - 1
 
 
 class Coverage(StrictModel):
@@ -522,4 +555,11 @@ class BudgetResponse(StrictModel):
     nights_skipped: int | None = Field(
         default=None, exclude_if=lambda v: v is None,
         description="with nights.target: the nights of n_nights the target could not be observed",
+    )
+    nights_start: str | None = Field(
+        default=None, exclude_if=lambda v: v is None,
+        description="with nights.target, or a nights.start other than 1 January: the first night's date "
+        "in the nights' calendar "
+        "(2023-MM-DD), the season's start when nights.start was omitted; give it as nights.start to "
+        "get the same simulation",
     )

@@ -29,6 +29,11 @@ class SimulationOut(StrictModel):
         description="with a real target (airmass_model astropy_night): the nights of config.n_nights "
         "the target could not be observed; n_nights counts the observed ones",
     )
+    nights_start: str | None = Field(
+        default=None, exclude_if=lambda v: v is None,
+        description="with a target or a start other than 1 January: the first night's date "
+        "(2023-MM-DD; config.first_night_day is its day of the year)",
+    )
 
 
 class OrderRow(StrictModel):

@@ -195,6 +195,18 @@ class ServiceState:
             self._plans.put(canon, hit)
         return hit  # type: ignore[no-any-return]
 
+    async def plan_async(self, request: BudgetRequest) -> BudgetPlan:
+        """:meth:`plan` for the routes: a memoised plan on the event loop, a new one in the thread pool.
+
+        Planning a target's request the first time computes its season and observability
+        (astropy, seconds once per site and target): never on the event loop.  A repeat is a
+        dictionary look-up.
+        """
+        hit = self._plans.get(request.model_dump_json())
+        if hit is not None:
+            return hit  # type: ignore[no-any-return]
+        return await run_in_threadpool(self.plan, request)
+
     async def lookup(self, plan: BudgetPlan) -> tuple[str, bytes | None]:
         """The plan's simulation key and its serialised budget when cached, else ``None``.
 

@@ -6,7 +6,7 @@ with ``target_precision_m_s`` also ``target_precision``, ``reachable``, ``tellur
 ``photon_needed`` (m/s), ``snr``, ``exposure_time`` (s) and ``telluric_floor`` (m/s).  A value
 that JSON gives as ``null`` is NaN.  ``meta`` holds ``simulation_id``, ``request`` (the JSON
 request, or the query of ``GET /v1/simulations/{id}/budget.ecsv``), ``provenance``,
-``warnings`` and, with a target, ``nights_skipped``.  Read it back with
+``warnings`` and, with a target, ``nights_skipped`` and ``nights_start``.  Read it back with
 ``astropy.table.Table.read(text, format="ascii.ecsv")``.
 """
 
@@ -90,6 +90,8 @@ def budget_table(response: BudgetResponse, request: Mapping[str, Any]) -> Table:
     )
     if response.nights_skipped is not None:
         table.meta["nights_skipped"] = response.nights_skipped
+    if response.nights_start is not None:
+        table.meta["nights_start"] = response.nights_start
     return table
 
 
@@ -104,7 +106,7 @@ def simulation_budget(result: SimulationResult, ranges: Sequence[WavelengthRange
                       snr_weights: float) -> BudgetResponse:
     """A stored simulation's budget over ``ranges`` (``engine.sim.budget``) as a budget object."""
     from engine.sim import budget
-    from service.adapters.budgets import nights_skipped, provenance_of
+    from service.adapters.budgets import nights_skipped, nights_start, provenance_of
 
     rows = budget(result, list(ranges), snr_photon=snr_photon, snr_weights=snr_weights)
     out = [
@@ -118,7 +120,8 @@ def simulation_budget(result: SimulationResult, ranges: Sequence[WavelengthRange
         for row in rows
     ]
     return BudgetResponse(simulation_id=str(result.key), provenance=provenance_of(result), ranges=out,
-                          warnings=[str(w) for w in result.warnings], nights_skipped=nights_skipped(result))
+                          warnings=[str(w) for w in result.warnings], nights_skipped=nights_skipped(result),
+                          nights_start=nights_start(result.config))
 
 
 

@@ -42,8 +42,8 @@ from service.config import Limits
 
 __all__ = [
     "ENGINE_FIELD", "budget_response", "check_upload_star", "config_document", "exposure_snr",
-    "nightly_series", "nights_skipped", "order_extras", "plan_budget", "provenance_of", "query_range",
-    "simulation_summary", "star_of_request", "with_instrument",
+    "nightly_series", "nights_skipped", "nights_start", "order_extras", "plan_budget", "provenance_of",
+    "query_range", "simulation_summary", "star_of_request", "with_instrument",
 ]
 
 
@@ -68,6 +68,7 @@ ENGINE_FIELD = {
     "target_ra_deg": "nights.target",
     "target_dec_deg": "nights.target",
     "max_airmass": "nights.max_airmass",
+    "first_night_day": "nights.start",
 }
 
 
@@ -128,13 +129,54 @@ def _config(request: BudgetRequest) -> SimulationConfig:
     try:
         config = SimulationConfig(**kwargs)
         if config.airmass_model == "astropy_night":
-            from engine.atmosphere.sites import SITES
-            from engine.sim.setup.nights import check_target_rises
-
-            check_target_rises(config, SITES[config.site].latitude_deg)
+            config = _target_nights(config, request.nights.start is not None)
         return config
     except ConfigError as exc:  # the engine's cross-field checks (e.g. order width) name the parameter
         raise InvalidRequest(ENGINE_FIELD.get(exc.field, exc.field), str(exc)) from exc
+
+
+def _target_nights(config: SimulationConfig, start_given: bool) -> SimulationConfig:
+    """A target's nights, checked at plan time: it rises, and enough of its nights can be observed.
+
+    Without ``nights.start`` the campaign is placed in the target's season
+    (:func:`engine.sim.setup.nights.target_season`), a concrete day in the configuration, so
+    the key is deterministic.  The season, the nights' observability and the simulation's own
+    geometry share one cache per site position, target and nights (seconds once, then
+    microseconds).
+
+    Raises
+    ------
+    InvalidRequest
+        Naming ``nights.target`` when the target never rises above ``max_airmass``, or when no
+        window of ``n_nights`` holds 3 observable nights; naming ``nights.start`` when the given
+        start's nights hold fewer than 3 (the detail gives the count and the season's start).
+    """
+    from engine.atmosphere.sites import get_site
+    from engine.sim.setup.nights import (
+        MIN_OBSERVED_NIGHTS,
+        NotObservable,
+        check_observable,
+        check_target_rises,
+        target_season,
+    )
+
+    site = get_site(config.site)
+    pos = (site.latitude_deg, site.longitude_deg, site.altitude_m)
+    try:
+        check_target_rises(config, site.latitude_deg)
+    except ValueError as exc:
+        raise InvalidRequest("nights.target", str(exc)) from exc
+    if not start_given:
+        season = target_season(*pos, config.target_ra_deg, config.target_dec_deg, config.max_airmass,
+                               config.n_nights)
+        config = config.replace(first_night_day=season.first_night_day)
+    try:
+        check_observable(config, *pos)
+    except NotObservable as exc:
+        field = "nights.start" if start_given and exc.season.n_observable >= MIN_OBSERVED_NIGHTS \
+            else "nights.target"
+        raise InvalidRequest(field, str(exc)) from exc
+    return config
 
 
 def _target_fields(request: BudgetRequest) -> dict[str, Any]:
@@ -145,6 +187,8 @@ def _target_fields(request: BudgetRequest) -> dict[str, Any]:
     """
     nights = request.nights
     out: dict[str, Any] = {"max_airmass": float(nights.max_airmass)}
+    if nights.start_day is not None:  # else 1 January, or a target's season (_target_nights)
+        out["first_night_day"] = nights.start_day
     if nights.target is None:
         return out
     # by value, not by which fields were given: a stored request (every field written out) plans again
@@ -401,6 +445,7 @@ def budget_response(result: SimulationResult, plan: BudgetPlan) -> BudgetRespons
         warnings=[*(str(w) for w in result.warnings), *caveats],
         uncertainty=None if unc is None else _uncertainty_out(unc),
         nights_skipped=nights_skipped(result),
+        nights_start=nights_start(result.config),
     )
 
 
@@ -409,6 +454,15 @@ def nights_skipped(result: SimulationResult) -> int | None:
     if result.config.airmass_model != "astropy_night":
         return None
     return int(result.config.n_nights - result.n_nights)
+
+
+def nights_start(config: SimulationConfig) -> str | None:
+    """With a real target or a start other than 1 January: the first night's ISO date (2023-MM-DD)."""
+    if config.airmass_model != "astropy_night" and config.first_night_day == 0:
+        return None
+    from engine.sim.setup.nights import calendar_date
+
+    return calendar_date(config.first_night_day)
 
 
 def _intervals(result: Any, plan: BudgetPlan, unc: Any) -> list[dict[str, dict[str, Any]]]:
@@ -478,6 +532,7 @@ def simulation_summary(result: SimulationResult, figures: Sequence[str]) -> Simu
         links={"orders": f"{base}/orders", "nights": f"{base}/nights", "budget_ecsv": f"{base}/budget.ecsv"},
         warnings=list(result.warnings),
         nights_skipped=nights_skipped(result),
+        nights_start=nights_start(cfg),
     )
 
 

@@ -147,14 +147,14 @@ def _point_problem(exc: ApiProblem, request: SweepRequest, i: int, values: Any) 
 async def start_sweep(svc: Any, request: SweepRequest) -> dict[str, Any]:
     """Plan every point, submit the ones not cached; returns the stored sweep document.
 
-    ``svc`` is the :class:`service.state.ServiceState` (``plan``, ``lookup``, ``submit``,
+    ``svc`` is the :class:`service.state.ServiceState` (``plan_async``, ``lookup``, ``submit``,
     ``check_products``, ``data``).
     """
     points = expand(request)
     plans = []
     for i, (values, req) in enumerate(points):
         try:
-            plans.append(svc.plan(req))
+            plans.append(await svc.plan_async(req))
         except InvalidRequest as exc:
             raise InvalidRequest("axes", f"grid point {i} {values}: {exc.field}: {exc.message}",
                                  limit=exc.limit) from exc
@@ -192,7 +192,7 @@ async def sweep_status(svc: Any, doc: dict[str, Any], figures: Sequence[str] = (
     progress = orders_done = 0.0
     failed = False
     for row in doc["points"]:
-        plan = svc.plan(BudgetRequest.model_validate(row["request"]))
+        plan = await svc.plan_async(BudgetRequest.model_validate(row["request"]))
         key, body = await svc.lookup(plan)
         n_orders = int(row["n_orders"])
         orders_total += n_orders

@@ -47,7 +47,7 @@ async def create_budget(
     An uncached budget that reads a data product that is not built and that no job builds
     on demand is a 503 naming it (docs/operations.md, "Readiness").
     """
-    plan = svc.plan(body)
+    plan = await svc.plan_async(body)
     key, cached = await svc.lookup(plan)
     if cached is not None:
         if prefers_ecsv(request.headers.get("accept", ""), fmt):

@@ -109,7 +109,8 @@ async def job_result(job_id: JobId, svc: StateDep) -> Response:
             state=record.state,
             **extra,
         )
-    plan = plan_budget(BudgetRequest.model_validate(record.request), svc.limits)
+    # off the event loop: a target's season may be computed again (after a restart)
+    plan = await run_in_threadpool(plan_budget, BudgetRequest.model_validate(record.request), svc.limits)
     body = await svc.budget(simulation_of(record.sim_key), plan)
     if body is None:
         raise ApiProblem(

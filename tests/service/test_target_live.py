@@ -6,9 +6,12 @@ spectra, the sites are the real ones), so the target's geometry is astropy's at 
 
 from __future__ import annotations
 
+import contextlib
 import math
+import sqlite3
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import astropy.units as u
@@ -29,12 +32,32 @@ SMALL: dict[str, Any] = {
 }
 #: RA 16 h, dec -30: near the Sun in early January, observable from mid January on
 TARGET = {"ra_deg": 240.0, "dec_deg": -30.0}
+#: the issue's must-show request, small: 4 orders at R = 30000 over J, three methods
+MUST_SHOW: dict[str, Any] = {
+    "star": {"teff_k": 4400, "logg": 4.5, "m_h": 0.0}, "site": "paranal", "mismatch_site": "kitt_peak",
+    "resolving_power": 30_000, "coverage": {"min_nm": 1100, "max_nm": 1300, "n_orders": 4},
+    "ranges": [{"preset": "J"}], "methods": ["ccf_no_correction", "ccf_division", "forward_model"],
+    "nights": {"n_nights": 60, "target": {"ra_deg": 330.84, "dec_deg": -56.79}},
+}
 
 
 @pytest.fixture(scope="module")
-def url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    tmp = tmp_path_factory.mktemp("target")
-    yield from serve(tmp / "data", tmp / "server.log")
+def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("target")
+
+
+@pytest.fixture(scope="module")
+def url(data_root: Path) -> Iterator[str]:
+    yield from serve(data_root / "data", data_root / "server.log")
+
+
+def _n_jobs(data_root: Path) -> int:
+    """Rows of the server's job store (read-only): every job ever created."""
+    db = data_root / "data" / "cache" / "jobs.sqlite3"
+    if not db.exists():
+        return 0
+    with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as con:
+        return int(con.execute("SELECT count(*) FROM jobs").fetchone()[0])
 
 
 def _budget(url: str, body: dict[str, Any], **kw: Any) -> httpx.Response:
@@ -70,10 +93,11 @@ def test_never_rising_target_is_a_422_naming_nights_target(url: str) -> None:
 
 
 def test_target_geometry_and_skipped_nights(url: str) -> None:
-    body = {**SMALL, "nights": {"n_nights": 40, "target": TARGET}}
+    body = {**SMALL, "nights": {"n_nights": 40, "target": TARGET, "start": "2023-01-01"}}
     r = _budget(url, body)
     assert r.status_code == 200, r.text
     out = r.json()
+    assert out["nights_start"] == "2023-01-01"
     skipped = out["nights_skipped"]
     assert 5 <= skipped <= 30  # the first half of January: too close to the Sun
     sid = out["simulation_id"]
@@ -89,7 +113,7 @@ def test_target_geometry_and_skipped_nights(url: str) -> None:
     assert min(n["day"] for n in nights) == skipped  # skipped nights are the first ones
     # no target: the analytic model, no nights_skipped field
     plain = _budget(url, {**SMALL, "nights": {"n_nights": 20}}).json()
-    assert "nights_skipped" not in plain
+    assert "nights_skipped" not in plain and "nights_start" not in plain
 
 
 def test_inverse_question_over_http(url: str) -> None:
@@ -146,19 +170,70 @@ def test_budget_ecsv_round_trip(url: str) -> None:
     assert bad.status_code == 422 and _fields(bad) == {"range"}
 
 
-def test_target_not_observable_in_the_simulated_nights_fails_its_job(url: str) -> None:
+def test_season_default_gives_the_must_show_request_its_budget(url: str, data_root: Path) -> None:
+    """No ``nights.start``: the 60 nights are placed in the target's season (July-August)."""
+    r = _budget(url, MUST_SHOW)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    start = out["nights_start"]
+    assert "2023-07-01" <= start <= "2023-08-31", start
+    assert 0 <= out["nights_skipped"] < 60  # observed nights, counted
+    sid = out["simulation_id"]
+    summary = httpx.get(f"{url}/v1/simulations/{sid}", timeout=30.0).json()
+    assert summary["nights_start"] == start and summary["n_nights"] == 60 - out["nights_skipped"] > 0
+    nights = httpx.get(f"{url}/v1/simulations/{sid}/nights", timeout=30.0).json()["nights"]
+    assert all(1.0 <= n["airmass"] <= 2.0 and abs(n["bc_km_s"]) <= 30.5 for n in nights)
+    assert all(n["month"] in (7, 8, 9, 10) for n in nights)
+    # the start the response names is the same configuration, given explicitly
+    explicit = {**MUST_SHOW, "nights": {**MUST_SHOW["nights"], "start": start}}
+    jobs = _n_jobs(data_root)
+    again = httpx.post(f"{url}/v1/budgets", json=explicit, timeout=30.0)
+    assert again.status_code == 200 and again.json()["simulation_id"] == sid
+    assert _n_jobs(data_root) == jobs
+
+
+def test_off_season_start_is_a_422_naming_nights_start_before_any_job(url: str, data_root: Path) -> None:
+    jobs = _n_jobs(data_root)
+    # the must-show request from 1 January: RA 22 h is behind the Sun then
+    body = {**MUST_SHOW, "nights": {**MUST_SHOW["nights"], "start": "2023-01-01"}}
+    t0 = time.monotonic()
+    r = httpx.post(f"{url}/v1/budgets", json=body, timeout=60.0)
+    assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json"), r.text
+    assert _fields(r) == {"nights.start"}
+    detail = r.json()["detail"]
+    assert "0 of the 60 nights" in detail and "season" in detail
+    season = _budget(url, MUST_SHOW).json()["nights_start"]
+    assert season in detail  # the season's best start, to copy into nights.start
     # RA 18 h is beside the Sun in early January: risen, but never in astronomical night
-    body = {**SMALL, "nights": {"n_nights": 5, "target": {"ra_deg": 275.0, "dec_deg": -30.0}}}
-    r = httpx.post(f"{url}/v1/budgets", json=body, timeout=30.0)
+    short = {**SMALL, "nights": {"n_nights": 5, "target": {"ra_deg": 275.0, "dec_deg": -30.0},
+                                 "start": "2023-01-01"}}
+    r = httpx.post(f"{url}/v1/budgets", json=short, timeout=60.0)
+    assert r.status_code == 422 and _fields(r) == {"nights.start"} and "0 of the 5 nights" in r.text
+    # the same 5 nights without a start: in the target's season, accepted
+    r = httpx.post(f"{url}/v1/budgets", json={**short, "nights": {**short["nights"], "start": None}},
+                   timeout=60.0)
     assert r.status_code == 202, r.text
-    deadline = time.monotonic() + 120.0
-    while (job := httpx.get(f"{url}{r.headers['Location']}", timeout=30.0).json())["state"] in (
-            "queued", "running"):
-        assert time.monotonic() < deadline, job
-        time.sleep(0.2)
-    assert job["state"] == "failed", job
-    detail = job["problem"]["detail"]
-    assert "0 of the 5 nights" in detail and "simulate more nights" in detail
+    assert _n_jobs(data_root) == jobs + 1  # only the last one queued a job
+    httpx.delete(f"{url}{r.headers['Location']}", timeout=30.0)
+    # a sweep is planned point by point: refused whole, at once
+    sweep = {"base": body, "axes": {"resolving_power": [30_000, 40_000]}}
+    r = httpx.post(f"{url}/v1/sweeps", json=sweep, timeout=60.0)
+    assert r.status_code == 422 and "nights.start" in r.text and "0 of the 60 nights" in r.text
+    assert _n_jobs(data_root) == jobs + 1
+    assert time.monotonic() - t0 < 60.0
+
+
+def test_a_cached_target_budget_repeats_in_milliseconds(url: str) -> None:
+    """The season and the observability are computed once per (site, target, max_airmass, start, n)."""
+    assert _budget(url, MUST_SHOW).status_code == 200
+    with httpx.Client(timeout=30.0) as client:
+        times = []
+        for _ in range(30):
+            t0 = time.perf_counter()
+            r = client.post(f"{url}/v1/budgets", json=MUST_SHOW)
+            times.append(time.perf_counter() - t0)
+            assert r.status_code == 200 and r.headers["x-cache"] == "hit"
+    assert sorted(times)[len(times) // 2] < 0.02, times  # the median, over loopback HTTP
 
 
 def test_a_finished_target_jobs_result_is_its_budget(url: str) -> None:

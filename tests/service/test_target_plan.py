@@ -108,3 +108,69 @@ def test_ecsv_round_trip_with_units_and_request() -> None:
     assert t.meta["provenance"]["data"] == {"a": "b"} and t.meta["simulation_id"] == "ab" * 12
     plain = budget_table(_response(False), {})
     assert "target_precision" not in plain.colnames and "nights_skipped" not in plain.meta
+
+
+#: the issue's must-show target (RA 22 h 03 m): behind the Sun from January to March
+RA22 = {"ra_deg": 330.84, "dec_deg": -56.79}
+
+
+def test_a_targets_campaign_is_placed_in_its_season() -> None:
+    cfg = _plan(small(site="paranal", nights__n_nights=60, nights__target=RA22)).config
+    assert 181 <= cfg.first_night_day <= 243  # July-August
+    # the start resolved once is the start of every repeat (a concrete day in the key)
+    again = _plan(small(site="paranal", nights__n_nights=60, nights__target=RA22)).config
+    assert again == cfg and again.key() == cfg.key()
+    # giving that start explicitly is the same configuration
+    from engine.sim.setup.nights import calendar_date
+
+    start = calendar_date(cfg.first_night_day)
+    explicit = _plan(small(site="paranal", nights__n_nights=60, nights__target=RA22, nights__start=start))
+    assert explicit.config == cfg
+
+
+def test_the_start_is_a_calendar_day_whatever_the_year() -> None:
+    body = small(site="paranal", nights__n_nights=60, nights__target=RA22, nights__start="2031-08-01")
+    assert _plan(body).config.first_night_day == 212
+    assert _plan({**body, "nights": {**body["nights"], "start": "2023-08-01"}}).config.first_night_day == 212
+    with pytest.raises(ValueError) as e:  # pydantic's ValidationError: a 422 naming nights.start
+        BudgetRequest.model_validate({**body, "nights": {**body["nights"], "start": "2024-02-29"}})
+    assert "nights" in str(e.value) and "start" in str(e.value) and "29 February" in str(e.value)
+    with pytest.raises(ValueError):
+        BudgetRequest.model_validate({**body, "nights": {**body["nights"], "start": "1 August"}})
+
+
+def test_no_target_keeps_1_january_and_its_key() -> None:
+    plain = _plan(small(site="paranal"))
+    assert plain.config.first_night_day == 0 and "first_night_day" not in plain.config.physics()
+    moved = _plan(small(site="paranal", nights__start="2023-03-01")).config
+    assert moved.first_night_day == 59 and moved.key() != plain.config.key()
+
+
+def test_an_off_season_start_is_refused_at_plan_time_naming_nights_start() -> None:
+    body = small(site="paranal", nights__n_nights=60, nights__target=RA22, nights__start="2023-01-01")
+    with pytest.raises(InvalidRequest) as e:
+        _plan(body)
+    assert e.value.field == "nights.start"
+    msg = e.value.message
+    assert "0 of the 60 nights" in msg and "from 2023-01-01" in msg and "season" in msg
+    best = _plan(small(site="paranal", nights__n_nights=60, nights__target=RA22)).config.first_night_day
+    from engine.sim.setup.nights import calendar_date
+
+    assert calendar_date(best) in msg  # the season's best start, to copy into nights.start
+
+
+def test_a_target_without_any_season_names_nights_target(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No n-night window holds 3 observable nights: the start is not the fault, the target is."""
+    import engine.sim.setup.nights as nights
+
+    def dark_everywhere(*args: Any) -> Any:
+        n = args[5]
+        import numpy as np
+
+        return np.zeros(n, dtype=np.int64), np.full(n, np.inf)
+
+    monkeypatch.setattr(nights, "_best_airmass", dark_everywhere)
+    monkeypatch.setattr(nights, "target_season", nights.target_season.__wrapped__)
+    with pytest.raises(InvalidRequest) as e:
+        _plan(small(site="paranal", nights__n_nights=30, nights__target={"ra_deg": 12.0, "dec_deg": -40.0}))
+    assert e.value.field == "nights.target" and "0 of the 30 nights" in e.value.message
