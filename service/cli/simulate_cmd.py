@@ -19,8 +19,8 @@ from service.cli.progress import ProgressBars
 from service.config import get_data_dir
 from service.problems import field_errors
 
-__all__ = ["add_star_source_arguments", "build_request", "cmd_simulate", "prepare_star", "range_spec",
-           "register"]
+__all__ = ["add_star_source_arguments", "build_request", "cmd_simulate", "nights_argument", "prepare_star",
+           "range_spec", "register"]
 
 
 def add_star_source_arguments(p: Any) -> None:
@@ -75,6 +75,16 @@ def register(sub: Any) -> None:
     p.add_argument("--sampling", type=float, default=3.0, help="pixels per resolution element")
     p.add_argument("--nights", type=int, default=365, help="number of nights")
     p.add_argument("--bc-amplitude-km-s", type=float, default=10.7, help="barycentric amplitude A")
+    p.add_argument("--target-ra-deg", type=float, default=None, metavar="DEG",
+                   help="a real target (nights.target, with --target-dec-deg): right ascension, ICRS deg; "
+                        "each night at its best hour of astronomical night, unobservable nights skipped")
+    p.add_argument("--target-dec-deg", type=float, default=None, metavar="DEG",
+                   help="the target's declination, ICRS deg")
+    p.add_argument("--start", default=None, metavar="YYYY-MM-DD",
+                   help="the first night (nights.start; only the month and day count); default 1 January, "
+                        "or with a target the start that places the nights in its season")
+    p.add_argument("--max-airmass", type=float, default=2.0,
+                   help="highest airmass observed (nights.max_airmass, default 2)")
     p.add_argument("--seed", type=int, default=None, help="seed of the nights model")
     p.add_argument("--min-nm", type=float, default=350.0, help="coverage lower edge (nm)")
     p.add_argument("--max-nm", type=float, default=2500.0, help="coverage upper edge (nm)")
@@ -133,6 +143,21 @@ def star_argument(args: argparse.Namespace) -> str | dict[str, Any]:
     return star
 
 
+def nights_argument(args: argparse.Namespace) -> dict[str, Any]:
+    """The request's ``nights`` object: ``--nights``, ``--bc-amplitude-km-s``, ``--seed``, ``--start``,
+    ``--max-airmass`` and a target from ``--target-ra-deg`` and ``--target-dec-deg`` (both or neither)."""
+    nights: dict[str, Any] = {"n_nights": args.nights, "bc_amplitude_km_s": args.bc_amplitude_km_s,
+                              "seed": args.seed, "max_airmass": args.max_airmass}
+    ra, dec = getattr(args, "target_ra_deg", None), getattr(args, "target_dec_deg", None)
+    if (ra is None) != (dec is None):
+        raise ValueError("a target needs both --target-ra-deg and --target-dec-deg")
+    if ra is not None:
+        nights["target"] = {"ra_deg": ra, "dec_deg": dec}
+    if getattr(args, "start", None) is not None:
+        nights["start"] = args.start
+    return nights
+
+
 def build_request(args: argparse.Namespace) -> BudgetRequest:
     """The API request the command line describes (validated like an HTTP body)."""
     body: dict[str, Any] = {
@@ -142,7 +167,7 @@ def build_request(args: argparse.Namespace) -> BudgetRequest:
         "mismatch_site": args.mismatch_site,
         "resolving_power": args.resolving_power,
         "sampling_px_per_resel": args.sampling,
-        "nights": {"n_nights": args.nights, "bc_amplitude_km_s": args.bc_amplitude_km_s, "seed": args.seed},
+        "nights": nights_argument(args),
         "coverage": {"min_nm": args.min_nm, "max_nm": args.max_nm, "n_orders": args.n_orders},
         "snr_photon": args.snr_photon,
         "snr_weights": args.snr_weights,
@@ -179,6 +204,10 @@ def print_table(budget: BudgetResponse, file: Any = None) -> None:
             f"{_fmt(r.photon_limited_m_s):>8}  {cells}",
             file=out,
         )
+    if budget.nights_start is not None:
+        skipped = "" if budget.nights_skipped is None else \
+            f"; {budget.nights_skipped} skipped (the target could not be observed)"
+        print(f"nights from {budget.nights_start}{skipped}", file=out)
     for w in budget.warnings:
         print(f"warning: {w}", file=out)
 

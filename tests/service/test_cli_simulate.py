@@ -102,3 +102,45 @@ def test_simulate_of_one_band_computes_only_that_bands_orders(
     computed = [p for p in (data_env / "cache" / "simulations" / "orders").glob("*.npz")
                 if not p.name.startswith("nights-")]
     assert len(computed) == len(needed) == budget["ranges"][0]["n_orders"]
+
+
+#: the issue's must-show target at Paranal, small: 3 orders at R = 30000
+TARGET_ARGS = ["simulate", "--site", "paranal", "--resolving-power", "30000", "--min-nm", "1000",
+               "--max-nm", "1060", "--n-orders", "3", "--method", "ccf_division", "--analytic-inputs",
+               "--target-ra-deg", "330.84", "--target-dec-deg", "-56.79"]
+
+
+def test_simulate_target_options_build_the_http_request() -> None:
+    from service.cli import build_parser
+    from service.cli.simulate_cmd import build_request
+
+    args = build_parser().parse_args([*TARGET_ARGS, "--start", "2023-08-01", "--max-airmass", "1.8"])
+    req = build_request(args)
+    assert req.nights.target is not None and req.nights.target.ra_deg == 330.84
+    assert req.nights.start == "2023-08-01" and req.nights.max_airmass == 1.8
+    plain = build_request(build_parser().parse_args(["simulate"]))
+    assert plain.nights.target is None and plain.nights.start is None
+
+
+def test_simulate_off_season_start_is_refused_before_any_computation(
+    data_env: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main([*TARGET_ARGS, "--nights", "60", "--start", "2023-01-01", "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "nights.start" in err and "0 of the 60 nights" in err and "season" in err
+    assert not (data_env / "cache" / "simulations").exists() or not any(
+        (data_env / "cache" / "simulations").rglob("*.npz"))
+    assert main([*TARGET_ARGS[:-4], "--target-dec-deg", "-30"]) == 2  # without RA: both or neither
+    assert "--target-ra-deg" in capsys.readouterr().err
+    assert main([*TARGET_ARGS[:-4], "--target-ra-deg", "10", "--target-dec-deg", "80"]) == 2
+    assert "nights.target" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_simulate_target_runs_in_its_season(data_env: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([*TARGET_ARGS, "--nights", "20", "--json"]) == 0
+    budget = json.loads(capsys.readouterr().out)
+    assert "2023-07-01" <= budget["nights_start"] <= "2023-09-30" and budget["nights_skipped"] < 20
+    assert main([*TARGET_ARGS, "--nights", "20"]) == 0
+    table = capsys.readouterr().out
+    assert f"nights from {budget['nights_start']}" in table and "skipped" in table
