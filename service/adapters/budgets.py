@@ -32,6 +32,7 @@ from engine.atmosphere.sites import custom_site
 from engine.data.layout import DataDir
 from engine.sim import SimulationConfig, SimulationResult
 from engine.sim.budgets import finite_or_none
+from engine.sim.setup.nights import MIN_OBSERVED_NIGHTS, NotObservable, calendar_date
 from engine.sim.setup.orders import RangeHoldsNoOrder, orders_needed
 from engine.sim.setup.ranges import WavelengthRange
 from engine.stars.presets import StarParameterError, star_id
@@ -152,13 +153,7 @@ def _target_nights(config: SimulationConfig, start_given: bool) -> SimulationCon
         start's nights hold fewer than 3 (the detail gives the count and the season's start).
     """
     from engine.atmosphere.sites import get_site
-    from engine.sim.setup.nights import (
-        MIN_OBSERVED_NIGHTS,
-        NotObservable,
-        check_observable,
-        check_target_rises,
-        target_season,
-    )
+    from engine.sim.setup.nights import check_observable, check_target_rises, target_season
 
     site = get_site(config.site)
     pos = (site.latitude_deg, site.longitude_deg, site.altitude_m)
@@ -173,10 +168,24 @@ def _target_nights(config: SimulationConfig, start_given: bool) -> SimulationCon
     try:
         check_observable(config, *pos)
     except NotObservable as exc:
-        field = "nights.start" if start_given and exc.season.n_observable >= MIN_OBSERVED_NIGHTS \
-            else "nights.target"
-        raise InvalidRequest(field, str(exc)) from exc
+        raise _not_observable(exc, start_given) from exc
     return config
+
+
+def _not_observable(exc: NotObservable, start_given: bool) -> InvalidRequest:
+    """The 422 of a target observable on too few nights: the start's fault when the season has enough."""
+    season, n = exc.season, exc.n_nights
+    best = calendar_date(season.first_night_day)
+    what = (f"the target is observable (airmass <= {exc.max_airmass:g} in astronomical night) on "
+            f"{exc.n_observable} of the {n} nights from {calendar_date(exc.first_night_day)}")
+    if start_given and season.n_observable >= MIN_OBSERVED_NIGHTS:
+        return InvalidRequest("nights.start", f"{what}; the target's season starts the {n} nights on {best} "
+                              f"({season.n_observable} observable): give nights.start \"{best}\", leave "
+                              "nights.start out to have the season chosen, or simulate more nights")
+    return InvalidRequest(
+        "nights.target", f"{what}; no {n}-night window of the year holds {MIN_OBSERVED_NIGHTS} (the season's "
+        f"best, from {best}, holds {season.n_observable}; the whole year {season.observable_days_of_year}): "
+        "choose a target that culminates higher at night, raise nights.max_airmass or simulate more nights")
 
 
 def _target_fields(request: BudgetRequest) -> dict[str, Any]:
@@ -460,8 +469,6 @@ def nights_start(config: SimulationConfig) -> str | None:
     """With a real target or a start other than 1 January: the first night's ISO date (2023-MM-DD)."""
     if config.airmass_model != "astropy_night" and config.first_night_day == 0:
         return None
-    from engine.sim.setup.nights import calendar_date
-
     return calendar_date(config.first_night_day)
 
 
