@@ -12,6 +12,7 @@ const state = {
   cancelled: false,
   methods: [],            // [{id, title}]
   budget: null,
+  request: null,          // the request of the budget shown
 };
 
 // ------------------------------------------------------------------ the API
@@ -189,6 +190,14 @@ function buildRequest() {
   }
   const ranges = parseRanges($("ranges").value);
   if (ranges.length) body.ranges = ranges;
+  // a real target (both coordinates; one alone is sent as it is, for the server's 422 to name)
+  if ($("target_ra_deg").value.trim() !== "" || $("target_dec_deg").value.trim() !== "") {
+    body.nights.target = { ra_deg: num("target_ra_deg"), dec_deg: num("target_dec_deg") };
+  }
+  const start = $("nights_start").value.trim();
+  if (start) body.nights.start = start;
+  body.nights.max_airmass = num("max_airmass");
+  if (num("target_precision_m_s") !== undefined) body.target_precision_m_s = num("target_precision_m_s");
   if ($("exposure_on").checked) {
     body.exposure = { band: $("exp_band").value };
     for (const f of ["magnitude", "aperture_m", "obstruction_m", "throughput", "exposure_s", "read_noise_e", "dark_e_s", "spatial_px"]) {
@@ -333,6 +342,7 @@ async function compute(event) {
   $("result").hidden = true;
   try {
     const request = buildRequest();
+    state.request = request;
     const answer = await api("/v1/budgets", { json: request });
     let budget = answer.body;
     let jobId = null;
@@ -412,6 +422,62 @@ function renderTable(budget) {
   return methods;
 }
 
+function renderNights(budget) {
+  // with a target: the nights' start (the season's, when none was given) and the skipped nights
+  const meta = $("nights-meta");
+  meta.hidden = budget.nights_start === undefined && budget.nights_skipped === undefined;
+  if (meta.hidden) return;
+  const n = (state.request && state.request.nights && state.request.nights.n_nights) || 365;
+  const parts = [];
+  if (budget.nights_start !== undefined) {
+    const given = state.request && state.request.nights && state.request.nights.start;
+    parts.push(`Nights from ${budget.nights_start}${given ? "" : " (the target's season)"}`);
+  }
+  if (budget.nights_skipped !== undefined) {
+    parts.push(`${budget.nights_skipped} of ${n} nights skipped (the target could not be observed), `
+      + `${n - budget.nights_skipped} observed`);
+  }
+  meta.textContent = `${parts.join("; ")}.`;
+  meta.dataset.start = budget.nights_start || "";
+  meta.dataset.skipped = budget.nights_skipped ?? "";
+}
+
+function precisionText(t) {
+  if (!t.reachable) return `not reachable: telluric floor ${fmt(t.telluric_floor_m_s)} m/s`;
+  const exposure = t.exposure_s !== null && t.exposure_s !== undefined ? `, exposure ${fmt(t.exposure_s)} s` : "";
+  return `SNR ${fmt(t.snr)}${exposure}`;
+}
+
+function renderPrecision(budget, methods) {
+  // the inverse question: per range and method, the SNR (and exposure) that reaches the target
+  const table = $("precision-table");
+  const any = budget.ranges.some((r) => Object.values(r.methods).some((b) => b.for_target));
+  table.hidden = !any;
+  if (!any) return;
+  const target = budget.ranges.flatMap((r) => Object.values(r.methods)).find((b) => b.for_target).for_target.target_m_s;
+  $("precision-caption").textContent = `What reaches ${fmt(target)} m/s (photon and telluric in quadrature), `
+    + "per range and method";
+  const head = document.createElement("tr");
+  say(head, "th", "Range").scope = "col";
+  for (const m of methods) say(head, "th", methodTitle(m)).scope = "col";
+  table.tHead.replaceChildren(head);
+  table.tBodies[0].replaceChildren(...budget.ranges.map((r) => {
+    const tr = document.createElement("tr");
+    say(tr, "th", r.name).scope = "row";
+    for (const m of methods) {
+      const t = r.methods[m] && r.methods[m].for_target;
+      const td = say(tr, "td", t ? precisionText(t) : "");
+      td.dataset.range = r.name;
+      td.dataset.method = m;
+      if (t) {
+        td.dataset.reachable = String(t.reachable);
+        if (t.note) td.title = t.note;
+      }
+    }
+    return tr;
+  }));
+}
+
 async function showResult(budget, jobId) {
   state.budget = budget;
   $("result").hidden = false;
@@ -419,6 +485,8 @@ async function showResult(budget, jobId) {
   $("result-meta").textContent = `Simulation ${sid}, engine ${budget.provenance.engine_version}. `
     + "SNR is per detector pixel. Values in m/s.";
   const methods = renderTable(budget);
+  renderNights(budget);
+  renderPrecision(budget, methods);
   $("warnings").replaceChildren(...budget.warnings.map((w) => { const li = document.createElement("li"); li.textContent = w; return li; }));
   const dl = $("downloads");
   dl.replaceChildren("Download: ");

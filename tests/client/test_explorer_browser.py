@@ -28,6 +28,7 @@ By = pytest.importorskip("selenium.webdriver.common.by").By
 Service = pytest.importorskip("selenium.webdriver.chrome.service").Service
 WebDriverWait = pytest.importorskip("selenium.webdriver.support.ui").WebDriverWait
 TimeoutException = pytest.importorskip("selenium.common.exceptions").TimeoutException
+Select = pytest.importorskip("selenium.webdriver.support.select").Select
 
 pytestmark = pytest.mark.slow
 
@@ -174,6 +175,65 @@ def test_compute_shows_progress_then_the_budget_table(driver: Any, explorer_serv
     assert "mimics a planet" in _by_id(driver, "periodogram-text").text
     # the schema's `star` also takes {teff_k, logg, m_h, vsini_km_s}: the parameter inputs are offered
     assert _by_id(driver, "star-params").is_displayed()
+
+
+#: the issue's must-show target (RA 22 h 03 m, dec -56.8) at Paranal: behind the Sun from January to March
+RA22 = {"target_ra_deg": "330.84", "target_dec_deg": "-56.79"}
+
+
+def _select(drv: Any, ident: str, value: str) -> None:
+    Select(_by_id(drv, ident)).select_by_value(value)
+
+
+def test_a_target_shows_its_season_the_skipped_nights_and_the_exposure_answer(
+        driver: Any, explorer_server: str) -> None:
+    _open(driver, explorer_server)
+    _select(driver, "site", "paranal")
+    _fill(driver, {**DESIGN, **RA22, "target_precision_m_s": "3"})
+    _by_id(driver, "exposure_on").click()
+    _by_id(driver, "compute").click()
+    _wait_for(driver, "result", FIRST_JOB_S)
+    assert not _by_id(driver, "problem").is_displayed(), _by_id(driver, "problem").text
+    request = driver.execute_script("return state.request")
+    assert request["nights"]["target"] == {"ra_deg": 330.84, "dec_deg": -56.79}
+    assert "start" not in request["nights"] and request["target_precision_m_s"] == 3
+    # the same request over HTTP: now a cache hit, the budget the page shows
+    budget = httpx.post(f"{explorer_server}/v1/budgets", json=request, timeout=30).json()
+    start, skipped = budget["nights_start"], budget["nights_skipped"]
+    assert "2023-07-01" <= start <= "2023-08-31"
+    meta = _by_id(driver, "nights-meta")
+    assert meta.is_displayed() and f"Nights from {start} (the target's season)" in meta.text
+    assert f"{skipped} of 20 nights skipped" in meta.text and f"{20 - skipped} observed" in meta.text
+    # the inverse question: SNR and exposure time per range and method, as the JSON says
+    assert _by_id(driver, "precision-table").is_displayed()
+    for r in budget["ranges"]:
+        for m, b in r["methods"].items():
+            cell = driver.find_element(By.CSS_SELECTOR,
+                                       f'#precision-table td[data-range="{r["name"]}"][data-method="{m}"]')
+            t = b["for_target"]
+            assert cell.get_attribute("data-reachable") == str(t["reachable"]).lower()
+            if t["reachable"]:
+                snr, exposure = cell.text.removeprefix("SNR ").split(", exposure ")
+                assert float(snr) == pytest.approx(t["snr"], rel=6e-3)
+                assert float(exposure.removesuffix(" s")) == pytest.approx(t["exposure_s"], rel=6e-3)
+            else:
+                assert cell.text.startswith("not reachable: telluric floor")
+    assert any(b["for_target"]["reachable"] for r in budget["ranges"] for b in r["methods"].values())
+
+
+def test_an_off_season_start_marks_nights_start(driver: Any, explorer_server: str) -> None:
+    _open(driver, explorer_server)
+    _select(driver, "site", "paranal")
+    _fill(driver, {**DESIGN, **RA22, "n_nights": "60", "nights_start": "2023-01-01"})
+    _by_id(driver, "compute").click()
+    _wait_for(driver, "result", 60)
+    box = _by_id(driver, "problem")
+    assert box.is_displayed() and "422" in box.text and "nights.start" in box.text
+    assert "0 of the 60 nights" in box.text
+    start = _by_id(driver, "nights_start")
+    assert start.get_attribute("aria-invalid") == "true"
+    assert _by_id(driver, "target_ra_deg").get_attribute("aria-invalid") is None
+    assert not _by_id(driver, "job").is_displayed()  # refused when posted: no job to follow
 
 
 def test_a_422_marks_the_field_it_names(driver: Any, explorer_server: str) -> None:
