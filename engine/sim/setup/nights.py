@@ -30,8 +30,8 @@ barycentric correction from :meth:`SkyCoord.radial_velocity_correction`.
 the time of its highest altitude during astronomical night (the Sun's altitude below
 :data:`SUN_ALTITUDE_NIGHT_DEG` = -18 deg).  Sun and target altitudes come from
 :func:`astropy.coordinates.get_sun` and :class:`astropy.coordinates.AltAz` on one grid of
-times per night, local mean midnight (``t = 2023-01-01 00:00 UTC + d - lon/360 d``)
-plus :data:`NIGHT_GRID_H` (-7 h to +7 h in 10 min steps: the whole astronomical night at
+times per night, local mean midnight (``t = 2023-01-01 00:00 UTC + day - lon/360 d`` of
+calendar day ``day``) plus :data:`NIGHT_GRID_H` (-7 h to +7 h in 10 min steps: the whole astronomical night at
 |latitude| < 60 deg), vectorised over all nights at once (the precession-nutation
 matrix and the Earth's ephemeris interpolated over 60 min,
 :class:`~astropy.coordinates.erfa_astrom.ErfaAstromInterpolator`: the best-hour
