@@ -243,7 +243,7 @@ def _offline_iers() -> contextlib.ExitStack:
     return stack
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=32)  # the year's (every season at the site) beside the windows simulated
 def _dark_grid(lat: float, lon: float, alt: float, n: int, first_day: int = 0
                ) -> tuple[Any, Any, NDArray[np.bool_]]:
     """The nights' time grid (flat astropy Time), the site and where the Sun is below -18 deg.
