@@ -151,12 +151,16 @@ async def start_sweep(svc: Any, request: SweepRequest) -> dict[str, Any]:
     ``check_products``, ``data``).
     """
     points = expand(request)
+    swept = {name for name, _ in request.axes.items()}
     plans = []
     for i, (values, req) in enumerate(points):
         try:
             plans.append(await svc.plan_async(req))
         except InvalidRequest as exc:
-            raise InvalidRequest("axes", f"grid point {i} {values}: {exc.field}: {exc.message}",
+            # a swept value's fault names the axes; a base field's (nights.start) names it under base.
+            axis = exc.field in swept or exc.field.removeprefix("nights.") in swept
+            raise InvalidRequest("axes" if axis else f"base.{exc.field}",
+                                 f"grid point {i} {values}: {exc.field}: {exc.message}",
                                  limit=exc.limit) from exc
     rows = []
     pending: list[tuple[int, str, Any]] = []

@@ -218,7 +218,7 @@ def test_off_season_start_is_a_422_naming_nights_start_before_any_job(url: str, 
     # a sweep is planned point by point: refused whole, at once
     sweep = {"base": body, "axes": {"resolving_power": [30_000, 40_000]}}
     r = httpx.post(f"{url}/v1/sweeps", json=sweep, timeout=60.0)
-    assert r.status_code == 422 and "nights.start" in r.text and "0 of the 60 nights" in r.text
+    assert r.status_code == 422 and _fields(r) == {"base.nights.start"} and "0 of the 60 nights" in r.text
     assert _n_jobs(data_root) == jobs + 1
     assert time.monotonic() - t0 < 60.0
 
