@@ -69,7 +69,7 @@ class _ResultMeta(TypedDict):
 
     key: str
     #: :meth:`SimulationConfig.physics`
-    config: dict[str, object]
+    config: JSONObject
     methods: list[str]
     provenance: NotRequired[dict[str, object]]
     warnings: NotRequired[list[str]]
@@ -79,7 +79,7 @@ class _Manifest(TypedDict):
     """``<key>.json``: what a simulation key stands for (:meth:`ResultCache.put_manifest`)."""
 
     key: str
-    config: dict[str, object]
+    config: JSONObject
     #: the data checksums of the key
     data: dict[str, str]
 

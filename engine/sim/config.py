@@ -21,6 +21,7 @@ from typing import Any, TypedDict, Unpack, cast
 
 from engine._version import __version__
 from engine.atmosphere.sites import CUSTOM_PREFIX, SITES, get_site
+from engine.jsontypes import JSONObject
 
 __all__ = [
     "AIRMASS_MODELS",
@@ -370,9 +371,9 @@ class SimulationConfig:
         return math.log(self.max_nm / self.min_nm) / self.n_orders * self.resolving_power * \
             self.sampling_px_per_resel
 
-    def physics(self) -> dict[str, Any]:
+    def physics(self) -> JSONObject:
         """The canonical description of the physics: every field, floats rounded."""
-        out: dict[str, Any] = {}
+        out: JSONObject = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name in _KEY_OMIT_AT_DEFAULT and v == _KEY_OMIT_AT_DEFAULT[f.name]:

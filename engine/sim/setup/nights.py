@@ -67,14 +67,17 @@ import contextlib
 import functools
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from engine.sim.config import DAYS_PER_CALENDAR_YEAR, ConfigError  # config imports nothing of the nights
 
 if TYPE_CHECKING:
+    from astropy.coordinates import EarthLocation
+    from astropy.time import Time
+
     from engine.sim.config import SimulationConfig
     from engine.sim.inputs.types import SimulationInputs
 
@@ -127,13 +130,13 @@ def rng_for(seed: int, stream: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), STREAMS[stream]]))
 
 
-def bc_sine(day: NDArray[Any], amplitude_km_s: float) -> FloatArray:
+def bc_sine(day: ArrayLike, amplitude_km_s: float) -> FloatArray:
     """BC(d) = A sin(2 pi d / 365.25 - pi/2), km/s (docs/study.md)."""
     return amplitude_km_s * np.sin(2.0 * math.pi * np.asarray(day, dtype=np.float64) / _DAYS_PER_YEAR
                                    - math.pi / 2.0)
 
 
-def month_of_day(day: NDArray[Any]) -> NDArray[np.int64]:
+def month_of_day(day: ArrayLike) -> NDArray[np.int64]:
     """Calendar month (1-12) of day ``d`` counted from 1 January of a non-leap year."""
     dates = np.datetime64(_YEAR0) + np.asarray(day, dtype="timedelta64[D]")
     months: NDArray[np.int64] = (dates.astype("datetime64[M]").astype(np.int64) % 12 + 1).astype(np.int64)
@@ -245,7 +248,7 @@ def _offline_iers() -> contextlib.ExitStack:
 
 @functools.lru_cache(maxsize=32)  # the year's (every season at the site) beside the windows simulated
 def _dark_grid(lat: float, lon: float, alt: float, n: int, first_day: int = 0
-               ) -> tuple[Any, Any, NDArray[np.bool_]]:
+               ) -> tuple[Time, EarthLocation, NDArray[np.bool_]]:
     """The nights' time grid (flat astropy Time), the site and where the Sun is below -18 deg.
 
     Nights of calendar days ``first_day .. first_day + n - 1``; shape of the mask
