@@ -5,9 +5,13 @@ Parts (``--part``, default all):
 ``windows``
     In a scratch data directory (the pinned sources linked from the user's), the
     products a K-band budget of a never-seen site needs: the GDAS PWV climatology of
-    La Silla and its 12 monthly windows (1990-2410 nm), then a custom site's 12 windows
+    La Silla and its 12 months of tiles (2000-2400 nm), then a custom site's tiles
     (no GDAS), built by :func:`engine.sim.inputs.products.prepare_inputs` on ``--jobs``
     processes.  Prints the wall time of each and per month-window.
+``whole``
+    A new custom site's 12 whole months (the tiles of 350-2500 nm plus the margins),
+    built by :func:`engine.sim.inputs.products.prepare_inputs` on ``--jobs`` processes in
+    a scratch data directory: the wall time and the tiles built.
 ``estimate``
     The 12 whole-range months of a new site, estimated from the build times the
     user's Kitt Peak and Maunakea products recorded in their sidecars (the same
@@ -94,6 +98,17 @@ def part_windows(jobs: int, gdas_raw: Path | None) -> dict[str, Any]:
             again = prepare_inputs(cfg, data, jobs=jobs)
             out[label]["repeat_s"] = round(time.perf_counter() - t1, 3)
             assert again == [], again
+    return out
+
+
+def part_whole(jobs: int, gdas_raw: Path | None) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        data = _scratch(Path(tmp), gdas_raw)
+        cfg = SimulationConfig(site=custom_site(**CUSTOM).id)  # the default coverage: 350-2500 nm
+        t0 = time.perf_counter()
+        built = prepare_inputs(cfg, data, jobs=jobs)
+        out = {"wall_s": round(time.perf_counter() - t0, 1), "tiles": len(built), "jobs": jobs}
+    print("whole", json.dumps(out), flush=True)
     return out
 
 
@@ -227,7 +242,7 @@ def part_engine_k(jobs: int, gdas_raw: Path | None) -> dict[str, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", choices=("windows", "estimate", "e2e", "cached", "engine_k", "all"),
+    ap.add_argument("--part", choices=("windows", "whole", "estimate", "e2e", "cached", "engine_k", "all"),
                     default="all")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--gdas-raw", type=Path, default=None,
@@ -236,6 +251,8 @@ def main() -> None:
     res: dict[str, Any] = {}
     if args.part in ("estimate", "all"):
         res["estimate"] = part_estimate(args.jobs)
+    if args.part == "whole":  # minutes of both cores: only when asked for
+        res["whole"] = part_whole(args.jobs, args.gdas_raw)
     if args.part in ("windows", "all"):
         res["windows"] = part_windows(args.jobs, args.gdas_raw)
     if args.part in ("cached", "all"):

@@ -5,7 +5,7 @@ Two questions, answered separately (docs/operations.md, "Readiness"):
 - **Can this budget be computed?**  Asked per request, by ``POST /v1/budgets`` and
   ``POST /v1/sweeps`` for what is not cached.  The plan's configuration names the
   products it reads (:func:`engine.sim.inputs.products.required_products`); each is
-  *built*, *built on demand* (a site's telluric windows and a GDAS site's PWV record,
+  *built*, *built on demand* (a site's telluric tiles and a GDAS site's PWV record,
   which the job's ``prepare`` builds, :func:`engine.sim.inputs.products.on_demand_products`;
   a PHOENIX star, downloaded before the job) or *missing* (only ``telluric-rv data
   build`` makes it).  A star synthesised on first use and an uploaded star are no
@@ -41,8 +41,8 @@ __all__ = ["ON_DEMAND", "ProductNeed", "Readiness"]
 
 #: what a job (or the request before it) builds itself, for the ``/readyz`` body
 ON_DEMAND = (
-    "telluric windows of every site but Kitt Peak and Maunakea (and of custom sites), built by the job "
-    "over the wavelengths it reads",
+    "telluric tiles of every site but Kitt Peak and Maunakea (and of custom sites), built by the job "
+    "over the wavelengths its orders read",
     "the PWV record of a site whose PWV comes from GDAS, built by the job",
     "stars other than the built presets M2V and G2V (dwarf-sequence presets, stars by parameters), "
     "synthesised by the job over the wavelengths it reads",

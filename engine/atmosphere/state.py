@@ -18,6 +18,7 @@ zero afterwards).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,13 +32,14 @@ from scipy.ndimage import shift as nd_shift
 from engine.atmosphere.products import TelluricStateMeta, telluric_product
 from engine.atmosphere.sites import get_site
 from engine.atmosphere.synthesis import SPECIES
-from engine.atmosphere.windows import built_windows, is_windowed, window_product
+from engine.atmosphere.windows import is_windowed, tiles, window_product
 from engine.constants import C_KM_S
 from engine.data.layout import DataDir
 from engine.data.products import ProductError, ProductSidecar, product_status, resolve_product
 from engine.data.store import read_json
 from engine.data.unpacked import product_arrays, small_pages
 from engine.grid import GridError, LogGrid
+from engine.jsontypes import JSONObject
 
 __all__ = ["TelluricState", "TransmissionError", "load_telluric_state", "shift_spectrum", "transmission"]
 
@@ -83,25 +85,8 @@ class TelluricState:
         )
 
 
-def _built_path(data: DataDir, site: str, month: int, window: tuple[float, float] | None = None,
-                min_nm: float | None = None, max_nm: float | None = None) -> tuple[Path, dict[str, object]]:
-    try:
-        get_site(site)
-    except KeyError as exc:
-        raise ValueError(exc.args[0]) from None  # the message lists the known sites
-    if is_windowed(site):
-        if window is None:  # a reader that is not a simulation: the narrowest built window that covers it
-            found = built_windows(data, site, month, min_nm, max_nm)
-            if not found:
-                raise ProductError(f"tellurics/{get_site(site).slug}/{month:02d}",
-                                   f"has no built window covering {min_nm}-{max_nm} nm in {data.root}; "
-                                   "windows are built when a simulation first needs them")
-            window = found[0]
-        product = resolve_product(window_product(site, month, *window), data)
-        if product_status(product, data)["state"] == "built":
-            return data.product(product.relpath), dict(product.params)
-        raise ProductError(product.id, f"is not built in {data.root}; it is built when a simulation first "
-                           "needs it (engine.atmosphere.windows.ensure_windows)")
+def _built_path(data: DataDir, site: str, month: int) -> tuple[Path, dict[str, object]]:
+    """The built whole product of a site-month (Kitt Peak, Maunakea) and its parameters."""
     product = resolve_product(telluric_product(site, month), data)  # the data directory's route
     st = product_status(product, data)
     path = data.product(product.relpath)
@@ -122,17 +107,73 @@ def _built_path(data: DataDir, site: str, month: int, window: tuple[float, float
     )
 
 
+def _tile_arrays(data: DataDir, site: str, month: int, min_nm: float | None, max_nm: float | None
+                 ) -> list[tuple[LogGrid, Mapping[str, NDArray[np.generic]], JSONObject]]:
+    """The built tiles of a site-month over ``[min_nm, max_nm]`` (:mod:`engine.atmosphere.windows`),
+    each its grid, memory-mapped arrays and metadata, in wavelength order."""
+    if min_nm is None or max_nm is None:
+        raise ValueError(f"site {site!r} is built in tiles on demand: give min_nm and max_nm to read it")
+    out = []
+    for lo, hi in tiles(float(min_nm), float(max_nm)):
+        product = resolve_product(window_product(site, month, lo, hi), data)
+        if product_status(product, data)["state"] != "built":
+            raise ProductError(product.id, f"is not built in {data.root}; it is built when a simulation "
+                               "first needs it (engine.atmosphere.windows.ensure_windows)")
+        arrays, meta = product_arrays(data.product(product.relpath), data.cache)
+        grid = LogGrid(int(arrays["grid_start"]), int(arrays["grid_n"]), float(arrays["grid_step"]))
+        out.append((grid, arrays, meta))
+    return out
+
+
+def _load_tiles(data: DataDir, site: str, month: int, min_nm: float | None, max_nm: float | None,
+                dtype: type[np.float32] | type[np.float64]) -> TelluricState:
+    """A tiled site-month over ``[min_nm, max_nm]``: its tiles joined, each sample from the first
+    tile that holds it (adjacent tiles share their edge samples on the native lattice)."""
+    parts = _tile_arrays(data, site, month, min_nm, max_nm)
+    step = parts[0][0].step
+    for (a, _, _), (b, _, _) in itertools.pairwise(parts):
+        if b.step != step or b.start > a.stop:
+            raise GridError("telluric tiles do not join on one grid", min_nm=a.max_nm, max_nm=b.min_nm)
+    union = LogGrid(parts[0][0].start, parts[-1][0].stop - parts[0][0].start, step)
+    lo, hi = float(min_nm), float(max_nm)  # type: ignore[arg-type]  # checked by _tile_arrays
+    if not union.contains(lo, hi):
+        raise GridError("requested range lies outside the site's tiles", min_nm=lo, max_nm=hi,
+                        built_min_nm=union.min_nm, built_max_nm=union.max_nm)
+    grid = union.sub(lo, hi)
+    refs = {float(cast(TelluricStateMeta, meta)["pwv_ref_mm"]) for _, _, meta in parts}
+    if len(refs) != 1:
+        raise ProductError(f"tellurics/{get_site(site).slug}/{month:02d}",
+                           f"tiles with different reference PWV {sorted(refs)}; rebuild them")
+    tau: dict[str, NDArray[np.float64]] = {}
+    with small_pages():
+        for s in SPECIES:
+            pieces: list[NDArray[np.generic]] = []
+            pos = grid.start
+            for g, arrays, _ in parts:
+                a0, a1 = max(pos, g.start), min(grid.stop, g.stop)
+                if a1 > a0:
+                    src = arrays[f"tau_{s}"]
+                    # clip the synthesis' FFT round-off at zero, as for a whole product (load_telluric_state)
+                    pieces.append(np.maximum(src[a0 - g.start:a1 - g.start], 0.0, dtype=src.dtype))
+                    pos = a1
+            joined = np.concatenate(pieces).astype(dtype, copy=False)
+            joined.setflags(write=False)
+            tau[s] = cast("NDArray[np.float64]", joined)  # or float32: the dtype asked for
+    stored = cast(TelluricStateMeta, parts[0][2])
+    return TelluricState(site, int(month), grid, MappingProxyType(tau), refs.pop(), stored)
+
+
 def load_telluric_state(
     data: DataDir, site: str, month: int, *, min_nm: float | None = None, max_nm: float | None = None,
-    dtype: type[np.float32] | type[np.float64] = np.float64, window: tuple[float, float] | None = None,
+    dtype: type[np.float32] | type[np.float64] = np.float64,
 ) -> TelluricState:
     """Read a built site-month (optionally a wavelength slice of it).
 
     ``dtype`` is that of the returned optical depths: float64 by default; float32, the
     products' own precision, for the simulation's inputs (the same values, half the
-    memory, no float64 copy on the way).  ``window``: the window product to read for a
-    site built per window (:mod:`engine.atmosphere.windows`; Kitt Peak and Maunakea are
-    built whole and take none); without it, the narrowest built window covering the range.
+    memory, no float64 copy on the way).  A site built in tiles on demand (every site
+    but Kitt Peak and Maunakea, :mod:`engine.atmosphere.windows`) is read from the tiles
+    over ``[min_nm, max_nm]``, which it then needs, joined on the native grid.
 
     Raises
     ------
@@ -143,7 +184,13 @@ def load_telluric_state(
     """
     if not 1 <= int(month) <= 12:
         raise ValueError(f"month must be 1..12, got {month!r}")
-    path, _ = _built_path(data, site, int(month), window, min_nm, max_nm)
+    try:
+        get_site(site)
+    except KeyError as exc:
+        raise ValueError(exc.args[0]) from None  # the message lists the known sites
+    if is_windowed(site):
+        return _load_tiles(data, site, int(month), min_nm, max_nm, dtype)
+    path, _ = _built_path(data, site, int(month))
     arrays, meta = product_arrays(path, data.cache)  # memory-mapped: a slice reads only its bytes
     full = LogGrid(int(arrays["grid_start"]), int(arrays["grid_n"]), float(arrays["grid_step"]))
     grid = full

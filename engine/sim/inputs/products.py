@@ -37,7 +37,8 @@ __all__ = [
 
 
 def _site_window(config: SimulationConfig) -> tuple[float, float]:
-    """The wavelengths a configuration's inputs cover (its range plus the velocity margins)."""
+    """The wavelengths a configuration's inputs cover (its range plus the velocity margins): the
+    telluric tiles of its data checksums, whichever of them a request builds."""
     return _with_margin(config, config.min_nm, config.max_nm)
 
 
@@ -136,29 +137,35 @@ def prepare_star(config: SimulationConfig, data: DataDir, min_nm: float, max_nm:
 
 
 def prepare_inputs(config: SimulationConfig, data: DataDir, *,
-                   progress: Callable[[str, float, str], None] | None = None, jobs: int = 1) -> list[str]:
-    """Build the products a configuration needs that are built on demand (windows of the sites
-    built per window, a GDAS site's PWV), reporting ``progress("site-products", fraction, message)``.
+                   progress: Callable[[str, float, str], None] | None = None, jobs: int = 1,
+                   min_nm: float | None = None, max_nm: float | None = None) -> list[str]:
+    """Build the products a configuration's inputs over ``[min_nm, max_nm]`` read that are built on
+    demand (the telluric tiles of the sites built in tiles, a GDAS site's PWV), reporting
+    ``progress("site-products", fraction, message)``.
 
-    Returns the ids of the products built now (none when they all exist).
+    The range is that of the orders to compute (default: the configuration's coverage),
+    widened by the inputs' velocity margins as :func:`load_inputs` reads it: only the
+    tiles those orders read are built (:mod:`engine.atmosphere.windows`).  Returns the ids
+    of the products built now (none when they all exist).
     """
     from engine.atmosphere.windows import ensure_windows, is_windowed
 
     sites = [s for s in dict.fromkeys((config.site, config.mismatch_site)) if is_windowed(s)]
+    read = _with_margin(config, config.min_nm if min_nm is None else min_nm,
+                        config.max_nm if max_nm is None else max_nm)
     built: list[str] = []
     for i, site in enumerate(sites):
         def report(pid: str, fraction: float, message: str, i: int = i) -> None:
             if progress is not None:
                 progress("site-products", min(1.0, (i + 0.5) / len(sites)), f"{pid}: {message}")
-        done = ensure_windows(data, site, *_site_window(config), progress=report, jobs=jobs)
+        done = ensure_windows(data, site, *read, progress=report, jobs=jobs)
         built += [b["id"] for b in done]
     if progress is not None and built:
         progress("site-products", 1.0, f"built {len(built)} site products")
     return built
 
 
-def _site_templates(data: DataDir, site: str, lo: float, hi: float, species: Sequence[str],
-                    window: tuple[float, float] | None = None) -> SiteTemplates:
+def _site_templates(data: DataDir, site: str, lo: float, hi: float, species: Sequence[str]) -> SiteTemplates:
     """Twelve monthly states of one site, sliced to a common grid, held as float32.
 
     Months are read in float32 (the products' precision, without a float64 copy on the
@@ -172,8 +179,7 @@ def _site_templates(data: DataDir, site: str, lo: float, hi: float, species: Seq
     from engine.atmosphere import load_telluric_state
 
     def month(m: int) -> tuple[LogGrid, float, dict[str, NDArray[np.float32]]]:
-        st = (load_telluric_state(data, site, m, min_nm=lo, max_nm=hi, dtype=np.float32) if window is None
-              else load_telluric_state(data, site, m, min_nm=lo, max_nm=hi, dtype=np.float32, window=window))
+        st = load_telluric_state(data, site, m, min_nm=lo, max_nm=hi, dtype=np.float32)
         return st.grid, float(st.pwv_ref_mm), {sp: np.asarray(st.tau[sp], dtype=np.float32)
                                               for sp in species if sp in st.tau}
 
@@ -233,9 +239,8 @@ def load_inputs(config: SimulationConfig, data: DataDir, *, min_nm: float | None
         other = {} if config.star_source == "synthesis" else {"product": star_product_of(config)}
         star = load_star(data, get_star(config.star), min_nm=lo, max_nm=hi, **other)
     checksums = data_checksums(config, data)
-    window = _site_window(config)
-    true = _shared_site_templates(data, config.site, lo, hi, config.species, checksums, window)
-    mism = _shared_site_templates(data, config.mismatch_site, lo, hi, config.species, checksums, window)
+    true = _shared_site_templates(data, config.site, lo, hi, config.species, checksums)
+    mism = _shared_site_templates(data, config.mismatch_site, lo, hi, config.species, checksums)
     clim = load_pwv_climatology(data, config.site)
     pwv = tuple(_readonly(np.asarray(clim.samples(m), dtype=np.float64)) for m in range(1, 13))
     own = None
@@ -261,10 +266,9 @@ _SITES_LOCK = threading.Lock()  # one read of a site at a time: concurrent loads
 
 
 def _shared_site_templates(data: DataDir, site: str, lo: float, hi: float, species: Sequence[str],
-                           checksums: Mapping[str, str], window: tuple[float, float]) -> SiteTemplates:
+                           checksums: Mapping[str, str]) -> SiteTemplates:
     """:func:`_site_templates`, shared with every other load of the same products and range."""
     from engine.atmosphere.sites import get_site
-    from engine.atmosphere.windows import is_windowed
 
     prefix = f"tellurics/{get_site(site).slug}/"
     shas = tuple(sorted((k, v) for k, v in checksums.items() if k.startswith(prefix)))
@@ -272,7 +276,7 @@ def _shared_site_templates(data: DataDir, site: str, lo: float, hi: float, speci
     with _SITES_LOCK:
         hit = _SITES.get(key)
         if hit is None:
-            hit = _site_templates(data, site, lo, hi, species, window if is_windowed(site) else None)
+            hit = _site_templates(data, site, lo, hi, species)
             _SITES[key] = hit
         return hit
 
@@ -295,13 +299,14 @@ class ProductInputs:
                 pool: Executor | None = None) -> list[str]:
         """Build what :meth:`load` of ``[min_nm, max_nm]`` reads that is built on first use.
 
-        A new site's telluric windows over the configuration's coverage
-        (:func:`prepare_inputs`, stage ``site-products``) and an on-demand star's
+        A new site's telluric tiles over the range (:func:`prepare_inputs`, stage
+        ``site-products``) and an on-demand star's
         segments over the range (:func:`prepare_star`, stage ``star``; on ``pool`` when
         given, e.g. the Dask cluster that runs the orders).  Returns the ids of the site
         products built now.
         """
-        built = prepare_inputs(config, self.data, progress=progress, jobs=min(2, os.cpu_count() or 1))
+        built = prepare_inputs(config, self.data, progress=progress, jobs=min(2, os.cpu_count() or 1),
+                               min_nm=min_nm, max_nm=max_nm)
         prepare_star(config, self.data, min_nm, max_nm,
                      progress=None if progress is None else (lambda f, m: progress("star", f, m)), pool=pool)
         return built

@@ -1,4 +1,4 @@
-"""A never-built site's telluric window is built on demand by the same line-by-line code."""
+"""A never-built site's telluric tiles are built on demand by the same line-by-line code."""
 
 from __future__ import annotations
 
@@ -7,86 +7,103 @@ import pytest
 
 from engine.atmosphere import load_telluric_state
 from engine.atmosphere.pwv_sources import read_kitt_peak_pwv
-from engine.atmosphere.sites import SITES, custom_site
-from engine.atmosphere.windows import WINDOW_STEP_NM, is_windowed, site_window, window_product
+from engine.atmosphere.sites import SITES, custom_site, get_site
+from engine.atmosphere.windows import TILE_NM, is_windowed, tiles, window_product, window_products
 from engine.data import DataDir, build_products, product_status
 from engine.data.products import ProductError
 
 from .conftest import SLICE_NM
 
 
-def test_windows_round_out_and_only_new_sites_use_them() -> None:
-    assert site_window(1183.0, 1186.0) == (1180.0, 1190.0)
-    assert site_window(1995.2, 2410.7) == (1990.0, 2420.0)
-    assert site_window(1180.0, 1180.0) == (1180.0, 1190.0)
-    assert WINDOW_STEP_NM == 10.0
+def test_tiles_are_fixed_and_only_new_sites_use_them() -> None:
+    assert TILE_NM == 100.0
+    assert tiles(1183.0, 1186.0) == [(1100.0, 1200.0)]
+    assert tiles(2000.8, 2396.6) == [(2000.0, 2100.0), (2100.0, 2200.0), (2200.0, 2300.0), (2300.0, 2400.0)]
+    assert tiles(1100.0, 1200.0) == [(1100.0, 1200.0)]  # a range ending on an edge takes no tile beyond it
+    assert tiles(1200.0, 1200.0) == [(1200.0, 1300.0)]
+    with pytest.raises(ValueError, match="min_nm <= max_nm"):
+        tiles(1300.0, 1200.0)
+    with pytest.raises(ValueError, match="not a tile"):
+        window_product("la_silla", 7, 1180.0, 1190.0)
+    assert len(window_products("la_silla", 1995.2, 2410.7)) == 12 * 6  # 1900-2500 nm, 12 months
     assert not is_windowed("kitt_peak") and not is_windowed("maunakea")
     assert all(is_windowed(s) for s in SITES if s not in ("kitt_peak", "maunakea"))
 
 
 def test_window_products_are_content_addressed() -> None:
-    a = window_product("la_silla", 7, 1183.0, 1186.0)
-    assert a.id == "tellurics/la_silla/07/1180-1190nm" and "gdas_profiles" in a.sources
-    assert a.key() == window_product("la_silla", 7, 1181.0, 1189.0).key()  # same window
-    assert a.key() != window_product("la_silla", 8, 1183.0, 1186.0).key()
-    assert a.key() != window_product("la_silla", 7, 1183.0, 1216.0).key()
-    assert a.key() != window_product("paranal", 7, 1183.0, 1186.0).key()
-    c1 = window_product(custom_site(19.82, -155.47, 4205.0, [2.0] * 12, "tro").id, 7, 1183.0, 1186.0)
-    c2 = window_product(custom_site(19.82, -155.47, 4205.0, [2.0] * 11 + [2.1], "tro").id, 7, 1183.0, 1186.0)
+    a = window_product("la_silla", 7, 1100.0, 1200.0)
+    assert a.id == "tellurics/la_silla/07/1100-1200nm" and "gdas_profiles" in a.sources
+    assert a.key() == window_product("la_silla", 7, 1100.0, 1200.0).key()
+    assert a.key() != window_product("la_silla", 8, 1100.0, 1200.0).key()
+    assert a.key() != window_product("la_silla", 7, 1200.0, 1300.0).key()
+    assert a.key() != window_product("paranal", 7, 1100.0, 1200.0).key()
+    c1 = window_product(custom_site(19.82, -155.47, 4205.0, [2.0] * 12, "tro").id, 7, 1100.0, 1200.0)
+    c2 = window_product(custom_site(19.82, -155.47, 4205.0, [2.0] * 11 + [2.1], "tro").id, 7, 1100.0, 1200.0)
     assert c1.key() != c2.key() and c1.id.startswith("tellurics/custom-")
 
 
 def test_a_never_built_site_is_built_on_demand_like_the_built_ones(built_slices: DataDir) -> None:
     """A custom site at Maunakea's position, altitude and profile, with July's reference PWV of
-    the Maunakea product, gives Maunakea's July optical depths: the same code, a window of it."""
+    the Maunakea product, gives Maunakea's July optical depths: the same code, a tile of it."""
     by_month, _ = read_kitt_peak_pwv(built_slices.raw("kpno_pwv"))
     july = round(float(np.median(by_month[7])), 3)  # the Maunakea products' reference PWV
     mk = SITES["maunakea"]
     site = custom_site(mk.latitude_deg, mk.longitude_deg, mk.altitude_m, [july] * 12, mk.profile)
-    product = window_product(site.id, 7, *SLICE_NM)
+    (tile,) = tiles(*SLICE_NM)
+    product = window_product(site.id, 7, *tile)
     with pytest.raises(ProductError, match="built when a simulation first needs it"):
-        load_telluric_state(built_slices, site.id, 7, window=SLICE_NM)
-    with pytest.raises(ProductError, match="no built window"):
         load_telluric_state(built_slices, site.id, 7, min_nm=SLICE_NM[0], max_nm=SLICE_NM[1])
+    with pytest.raises(ValueError, match="give min_nm and max_nm"):
+        load_telluric_state(built_slices, site.id, 7)
     seen: list[tuple[str, float]] = []
     build_products([product], built_slices, progress=lambda pid, f, m: seen.append((pid, f)))
     assert product_status(product, built_slices)["state"] == "built"
     assert seen and seen[-1] == (product.id, 1.0)
-    new = load_telluric_state(built_slices, site.id, 7, min_nm=SLICE_NM[0], max_nm=SLICE_NM[1],
-                              window=SLICE_NM)
+    new = load_telluric_state(built_slices, site.id, 7, min_nm=SLICE_NM[0], max_nm=SLICE_NM[1])
     ref = load_telluric_state(built_slices, "maunakea", 7, min_nm=SLICE_NM[0], max_nm=SLICE_NM[1])
     assert new.pwv_ref_mm == ref.pwv_ref_mm == july
-    # a reader that does not know the window (figures) finds the built one that covers its range
-    found = load_telluric_state(built_slices, site.id, 7, min_nm=SLICE_NM[0], max_nm=SLICE_NM[1])
-    assert found.grid == new.grid and np.array_equal(found.tau["h2o"], new.tau["h2o"])
     assert new.grid == ref.grid
     for sp in ("h2o", "o2", "co2"):
         a, b = np.asarray(new.tau[sp]), np.asarray(ref.tau[sp])
         assert b.max() > 0
-        # the window reaches lines 30 cm-1 beyond 1180-1190 nm, the slice beyond 1180-1186 nm:
+        # the tile reaches lines 30 cm-1 beyond 1100-1200 nm, the slice beyond 1180-1186 nm:
         # far wings of lines between the two only (measured: 2e-7 of the peak for H2O, 8e-7 for CO2)
         assert np.max(np.abs(a - b)) <= 5e-6 * b.max(), sp
     # a repeat builds nothing: cached by its content address
     assert build_products([product], built_slices) == []
 
 
-def test_prepare_builds_a_new_sites_twelve_windows_with_progress(built_slices: DataDir) -> None:
+def test_prepare_builds_only_the_tiles_of_the_orders_asked_for(built_slices: DataDir) -> None:
     from engine.sim import SimulationConfig
-    from engine.sim.inputs.products import _site_window, data_checksums, prepare_inputs
+    from engine.sim.inputs.products import data_checksums, prepare_inputs
 
     site = custom_site(-31.27, 149.06, 1149.0, [3.0 + 0.1 * m for m in range(12)], "std").id
-    cfg = SimulationConfig(mismatch_site=site, min_nm=1181.0, max_nm=1185.0, n_orders=1)
+    # a coverage over two tiles; the orders asked for lie in the first
+    cfg = SimulationConfig(mismatch_site=site, min_nm=1181.0, max_nm=1210.0, n_orders=2)
+    slug = get_site(site).slug
+    assert {k for k in data_checksums(cfg, built_slices) if k.startswith("tellurics/custom-")} == {
+        f"tellurics/{slug}/{m:02d}/{t}" for m in range(1, 13) for t in ("1100-1200nm", "1200-1300nm")}
     before = data_checksums(cfg, built_slices)
     seen: list[tuple[str, float, str]] = []
-    built = prepare_inputs(cfg, built_slices, progress=lambda *a: seen.append(a), jobs=1)
-    lo, hi = _site_window(cfg)  # the range plus the inputs' velocity margins
-    assert site_window(lo, hi) == (1180.0, 1190.0) and lo < 1181.0 and hi > 1185.0
-    assert len(built) == 12 and all(b.endswith("/1180-1190nm") for b in built)
+    built = prepare_inputs(cfg, built_slices, progress=lambda *a: seen.append(a), jobs=1,
+                           min_nm=1181.0, max_nm=1185.0)
+    assert len(built) == 12 and all(b.endswith("/1100-1200nm") for b in built)
     assert {s for s, _, _ in seen} == {"site-products"} and seen[-1][1] == 1.0
     assert data_checksums(cfg, built_slices) == before  # the key does not move when they are built
-    assert prepare_inputs(cfg, built_slices, jobs=1) == []  # cached
+    assert prepare_inputs(cfg, built_slices, jobs=1, min_nm=1181.0, max_nm=1185.0) == []  # cached
+    with pytest.raises(ProductError, match="1200-1300nm"):  # the second tile: not built, not read so far
+        load_telluric_state(built_slices, site, 1, min_nm=1190.0, max_nm=1205.0)
+    # a range across the tile edge joins both tiles on the native grid, each sample from the first tile
+    build_products([window_product(site, 1, 1200.0, 1300.0)], built_slices)
+    joined = load_telluric_state(built_slices, site, 1, min_nm=1190.0, max_nm=1205.0)
+    first = load_telluric_state(built_slices, site, 1, min_nm=1190.0, max_nm=1199.9)
+    second = load_telluric_state(built_slices, site, 1, min_nm=1200.1, max_nm=1205.0)
+    sl1, sl2 = joined.grid.slice_of(first.grid), joined.grid.slice_of(second.grid)
+    assert np.array_equal(joined.tau["h2o"][sl1], first.tau["h2o"])
+    assert np.array_equal(joined.tau["h2o"][sl2], second.tau["h2o"])
+    assert joined.grid.n == first.grid.n + second.grid.n + (sl2.start - sl1.stop)
     for m in (1, 7, 12):
-        st = load_telluric_state(built_slices, site, m, min_nm=1181.0, max_nm=1185.0, window=(lo, hi))
+        st = load_telluric_state(built_slices, site, m, min_nm=1181.0, max_nm=1185.0)
         assert st.pwv_ref_mm == pytest.approx(3.0 + 0.1 * (m - 1)) and np.asarray(st.tau["h2o"]).max() > 0
 
 
@@ -138,7 +155,7 @@ def test_a_sites_months_share_one_psg_calibration(built_slices: DataDir,
     monkeypatch.setattr(syn, "psg_calibration", counting)
     monkeypatch.setattr(syn, "_PSG_MEMO", {})
     site = custom_site(-24.0, -70.0, 2600.0, [2.0 + 0.2 * m for m in range(12)], "std").id
-    prods = [window_product(site, m, 2001.0, 2005.0) for m in (1, 2)]
+    prods = [window_product(site, m, 2000.0, 2100.0) for m in (1, 2)]
     build_products(prods, built_slices)
     assert len(calls) == 1  # the months differ only in water: one calibration
     scales = [read_json(built_slices.product(p.relpath + ".json"))["meta"]["psg_column_scale"] for p in prods]

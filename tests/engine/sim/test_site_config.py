@@ -31,8 +31,9 @@ def test_default_checksums_hold_no_on_demand_entry(tmp_path: Path) -> None:
 def test_a_new_site_enters_by_the_address_of_its_windows(tmp_path: Path) -> None:
     cfg = SimulationConfig(site="la_silla", min_nm=2000.0, max_nm=2400.0, n_orders=20)
     sums = data_checksums(cfg, DataDir(tmp_path))
-    windows = sorted(k for k in sums if k.startswith("tellurics/la_silla/"))
-    assert len(windows) == 12 and all(k.endswith("/1990-2410nm") for k in windows)
+    windows = sorted(k for k in sums if k.startswith("tellurics/la_silla/"))  # the coverage's tiles
+    tiles = ("1900-2000nm", "2000-2100nm", "2100-2200nm", "2200-2300nm", "2300-2400nm", "2400-2500nm")
+    assert windows == sorted(f"tellurics/la_silla/{m:02d}/{t}" for m in range(1, 13) for t in tiles)
     assert sums["sites/la_silla_pwv"].startswith("key:") and all(sums[k].startswith("key:") for k in windows)
     assert "sites/kitt_peak_pwv" not in sums  # the true site's own PWV record only
     # known before anything is built: the same address before and after
@@ -45,7 +46,7 @@ def test_mismatch_site_windows_and_custom_sites(tmp_path: Path) -> None:
     cfg = SimulationConfig(mismatch_site=custom, min_nm=1180.0, max_nm=1190.0, n_orders=1)
     ids = {p.id for p in required_products(cfg)}
     slug = custom_site(28.76, -17.88, 2396.0, PWV).slug
-    assert {f"tellurics/{slug}/{m:02d}/1170-1200nm" for m in range(1, 13)} <= ids
+    assert {f"tellurics/{slug}/{m:02d}/1100-1200nm" for m in range(1, 13)} <= ids
     assert "sites/kitt_peak_pwv" in ids  # the true site still draws Kitt Peak's nights
     assert SimulationConfig.from_physics(cfg.physics()) == cfg
 
