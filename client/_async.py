@@ -108,27 +108,7 @@ class AsyncTelluricRVClient:
         frame: str,
         name: str | None = None,
     ) -> str:
-        """Upload a stellar spectrum (``POST /v1/stars``); its content-addressed id, ``upload-<sha12>``.
-
-        Give a file (``path``: ``.fits``, ``.ecsv`` or ``.csv``) or the arrays ``wavelength`` and
-        ``flux``, with the wavelengths' ``wavelength_unit`` (``nm``, ``Angstrom``, ``um``) and
-        ``frame`` (``vacuum`` or ``air``), both stated, never guessed.  The same spectrum gives
-        the same id.  Use it as ``star={"upload": id}`` (``"vsini_km_s"`` to rotate it,
-        ``"teff_k"`` for an ``exposure``) in :meth:`budget` and :meth:`sweep`.
-
-        Raises
-        ------
-        client.ApiError
-            The server refused it: 422 naming ``file``, ``wavelength``, ``flux``,
-            ``wavelength_unit`` or ``frame``; 413 above its upload limit.
-        TypeError, OSError, pydantic.ValidationError
-            Before sending (:func:`client._base.upload_request`).
-
-        Examples
-        --------
-        >>> sid = c.upload_star("template.csv", wavelength_unit="nm", frame="vacuum")  # doctest: +SKIP
-        >>> c.budget(star={"upload": sid}, coverage={"min_nm": 1040, "max_nm": 1060, "n_orders": 2})
-        """
+        """Upload a spectrum (``POST /v1/stars``): :meth:`client.TelluricRVClient.upload_star`, awaited."""
         parts = upload_request(path, wavelength, flux, wavelength_unit=wavelength_unit, frame=frame,
                                name=name)
         return parse(await self._http.post("/v1/stars", **parts), StarUploadOut).id
