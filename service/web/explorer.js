@@ -278,9 +278,14 @@ function showProblem(err) {
   } else if (status === 503) {
     say(box, "p", p.detail || "The service is not ready.");
     if (p.type && /data-missing/.test(p.type) || p.missing) {
-      say(box, "p", "The data products are not built. On the server run `telluric-rv data build` "
-        + "(or start it with `telluric-rv serve --analytic-inputs` for the demo mode).");
-      if (Array.isArray(p.missing) && p.missing.length) say(box, "p", `Missing: ${p.missing.join(", ")}`);
+      say(box, "p", "A data product this budget reads is not built, and no job builds it. On the server "
+        + "run the command named for each (or start it with `telluric-rv serve --analytic-inputs` for the "
+        + "demo mode).");
+      if (Array.isArray(p.products) && p.products.length) {
+        const list = document.createElement("ul");
+        for (const d of p.products) say(list, "li", `${d.id} (${d.state}): ${d.build}`);
+        box.append(list);
+      } else if (Array.isArray(p.missing) && p.missing.length) say(box, "p", `Missing: ${p.missing.join(", ")}`);
     }
     const after = err.headers && err.headers.get("Retry-After");
     if (after) say(box, "p", `Retry in ${after} s.`);

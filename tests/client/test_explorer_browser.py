@@ -334,4 +334,5 @@ def test_a_503_says_the_data_are_not_built_and_how_to_build_them(driver: Any, ba
     _wait_for(driver, "result", 30)
     box = _by_id(driver, "problem")
     assert box.get_attribute("data-status") == "503"
-    assert "telluric-rv data build" in box.text and "Missing:" in box.text and "stars/M2V" in box.text
+    # each missing product with its state and the command that builds it (the problem's products)
+    assert "stars/M2V (missing): telluric-rv data build --only stars" in box.text
