@@ -7,7 +7,6 @@ bit for bit, with or without a target.
 
 from __future__ import annotations
 
-import hashlib
 import time
 
 import numpy as np
@@ -18,7 +17,6 @@ from engine.atmosphere.sites import get_site
 from engine.sim import SimulationConfig, analytic_inputs, make_nights
 from engine.sim.config import ConfigError
 from engine.sim.setup.nights import (
-    Nights,
     NotObservable,
     bc_sine,
     calendar_date,
@@ -29,6 +27,7 @@ from engine.sim.setup.nights import (
     opposition_day,
     target_season,
 )
+from tests.engine.sim.nights_digest import nights_digest
 
 SMALL = dict(min_nm=1000.0, max_nm=1010.0, n_orders=1)
 CHECKSUMS = {"stars/M2V": "abc", "tellurics/paranal/01": "def"}
@@ -40,16 +39,6 @@ RA22 = (330.84, -56.79)
 
 def _night(**kw: object) -> SimulationConfig:
     return SimulationConfig(**SMALL, site="paranal", airmass_model="astropy_night", **kw)  # type: ignore[arg-type]
-
-
-def _digest(n: Nights) -> str:
-    h = hashlib.sha256()
-    for f in ("day", "month", "airmass", "pwv_mm", "bc_km_s", "hour_angle_h"):
-        a = np.ascontiguousarray(getattr(n, f))
-        h.update(f.encode())
-        h.update(str(a.dtype).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
 
 
 @pytest.mark.parametrize(("changes", "keys"), [
@@ -79,12 +68,12 @@ def test_keys_at_the_default_start_are_those_of_before(monkeypatch: pytest.Monke
 ])
 def test_target_nights_from_1_january_are_bit_for_bit_those_of_before(changes: dict, digest: str) -> None:
     cfg = _night(**changes)
-    assert _digest(make_nights(cfg, analytic_inputs(cfg))) == digest
+    assert nights_digest(make_nights(cfg, analytic_inputs(cfg))) == digest
 
 
 def test_astropy_transit_nights_from_1_january_are_bit_for_bit_those_of_before() -> None:
     cfg = SimulationConfig(**SMALL, airmass_model="astropy", target_dec_deg=30.0, n_nights=20)
-    assert _digest(make_nights(cfg, analytic_inputs(cfg))) == \
+    assert nights_digest(make_nights(cfg, analytic_inputs(cfg))) == \
         "f961e88896a89b40bcd9bac75f34040ff9dc78967c3bdfa45d1fa6b715714117"
 
 

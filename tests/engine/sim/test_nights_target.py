@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import math
 
 import numpy as np
@@ -10,19 +9,10 @@ import pytest
 
 from engine.sim import SimulationConfig, analytic_inputs, make_nights
 from engine.sim.config import ConfigError
-from engine.sim.setup.nights import NIGHT_GRID_H, Nights, check_target_rises, month_of_day, transit_airmass
+from engine.sim.setup.nights import NIGHT_GRID_H, check_target_rises, month_of_day, transit_airmass
+from tests.engine.sim.nights_digest import nights_digest
 
 SMALL = dict(min_nm=1000.0, max_nm=1010.0, n_orders=1)
-
-
-def _digest(n: Nights) -> str:
-    h = hashlib.sha256()
-    for f in ("day", "month", "airmass", "pwv_mm", "bc_km_s", "hour_angle_h"):
-        a = np.ascontiguousarray(getattr(n, f))
-        h.update(f.encode())
-        h.update(str(a.dtype).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
 
 
 @pytest.mark.parametrize(("changes", "digest"), [
@@ -37,7 +27,7 @@ def test_default_nights_are_bit_for_bit_those_of_before(changes: dict, digest: s
     # astropy_night model existed: the analytic model's nights must not move by one bit
     cfg = SimulationConfig(**SMALL, **changes)
     assert cfg.airmass_model == "transit_spread"
-    assert _digest(make_nights(cfg, analytic_inputs(cfg))) == digest
+    assert nights_digest(make_nights(cfg, analytic_inputs(cfg))) == digest
 
 
 def test_best_hour_nights_at_paranal() -> None:
