@@ -48,14 +48,16 @@ def stop(proc: subprocess.Popen[bytes]) -> None:
         proc.wait(timeout=10)
 
 
-def serve(data_dir: Path, log_path: Path, extra_env: dict[str, str] | None = None) -> Iterator[str]:
-    """``telluric-rv serve --analytic-inputs`` on ``data_dir`` while the generator runs; yields its URL."""
+def serve(data_dir: Path, log_path: Path, extra_env: dict[str, str] | None = None,
+          args: tuple[str, ...] = ("--analytic-inputs",)) -> Iterator[str]:
+    """``telluric-rv serve *args`` (default ``--analytic-inputs``) on ``data_dir`` while the
+    generator runs; yields its URL."""
     port = free_port()
     env = {**os.environ, "TELLURIC_RV_DATA": str(data_dir), **(extra_env or {})}
     with open(log_path, "wb") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--analytic-inputs", "--host", "127.0.0.1",
-             "--port", str(port), "--log-level", "warning"],
+            [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1",
+             "--port", str(port), "--log-level", "warning", *args],
             cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
         )
         url = f"http://127.0.0.1:{port}"

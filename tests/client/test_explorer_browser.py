@@ -8,10 +8,7 @@ driver's path is given explicitly, so nothing is downloaded.
 
 from __future__ import annotations
 
-import os
 import shutil
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,7 +17,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.client.conftest import REPO, free_port, serve, stop, wait_healthy
+from tests.client.conftest import serve
 
 # Selenium is an optional test dependency (the `test` extra): without it the module skips
 webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (the test extra)")
@@ -75,17 +72,7 @@ def explorer_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 def _serve(tmp: Path, *args: str, env: dict[str, str] | None = None) -> Iterator[str]:
     """``telluric-rv serve *args`` on a fresh data directory while the generator runs."""
-    port = free_port()
-    full = {**os.environ, "TELLURIC_RV_DATA": str(tmp / "data"), **(env or {})}
-    with open(tmp / "server.log", "wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-             "--log-level", "warning", *args], cwd=REPO, env=full, stdout=log, stderr=subprocess.STDOUT)
-        try:
-            wait_healthy(f"http://127.0.0.1:{port}", proc)
-            yield f"http://127.0.0.1:{port}"
-        finally:
-            stop(proc)
+    yield from serve(tmp / "data", tmp / "server.log", env, args=args)
 
 
 @pytest.fixture(scope="module")

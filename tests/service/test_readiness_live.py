@@ -15,9 +15,6 @@ the source (never a 500), instead of downloading hundreds of MB.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,7 +23,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.client.conftest import REPO, free_port, stop, wait_healthy
+from tests.client.conftest import serve
 from tests.service.test_star_uploads import spectrum
 
 PWV = [1.5, 1.6, 1.8, 2.0, 2.5, 3.0, 4.0, 4.2, 3.5, 2.5, 2.0, 1.7]
@@ -41,19 +38,8 @@ BODY: dict[str, Any] = {"nights": {"n_nights": 3, "seed": 5}, "methods": ["ccf_d
 @pytest.fixture(scope="module")
 def url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     tmp: Path = tmp_path_factory.mktemp("readiness")
-    port = free_port()
-    env = {**os.environ, "TELLURIC_RV_DATA": str(tmp / "data"), "PIP_NO_INDEX": "1"}
-    with open(tmp / "server.log", "wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-             "--log-level", "warning", "--workers", "1"],
-            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
-        )
-        try:
-            wait_healthy(f"http://127.0.0.1:{port}", proc)
-            yield f"http://127.0.0.1:{port}"
-        finally:
-            stop(proc)
+    # the data products, not analytic inputs; no package index: admitted jobs fail fast, never download
+    yield from serve(tmp / "data", tmp / "server.log", {"PIP_NO_INDEX": "1"}, args=("--workers", "1"))
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,6 @@ upload, listing, the use checks (coverage, sampling) and the simulation key.
 from __future__ import annotations
 
 import io
-import os
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,7 +20,7 @@ from astropy import units as u
 from astropy.io import fits
 from astropy.table import Table
 
-from tests.client.conftest import REPO, free_port, stop, wait_healthy
+from tests.client.conftest import serve
 
 MAX_UPLOAD = 4_000_000
 DLN = 4e-6  # sampling: resolving power 250,000, so R <= 125,000 passes the 2-samples rule
@@ -42,19 +39,8 @@ def spectrum(depth: float = 0.5, seed: int = 3) -> tuple[np.ndarray, np.ndarray]
 @pytest.fixture(scope="module")
 def url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     tmp: Path = tmp_path_factory.mktemp("uploads")
-    port = free_port()
-    env = {**os.environ, "TELLURIC_RV_DATA": str(tmp / "data")}
-    with open(tmp / "server.log", "wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--analytic-inputs", "--host", "127.0.0.1",
-             "--port", str(port), "--log-level", "warning", "--max-upload-bytes", str(MAX_UPLOAD)],
-            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
-        )
-        try:
-            wait_healthy(f"http://127.0.0.1:{port}", proc)
-            yield f"http://127.0.0.1:{port}"
-        finally:
-            stop(proc)
+    yield from serve(tmp / "data", tmp / "server.log",
+                     args=("--analytic-inputs", "--max-upload-bytes", str(MAX_UPLOAD)))
 
 
 def _file(url: str, filename: str, content: bytes, unit: str = "nm", frame: str = "vacuum",
