@@ -107,14 +107,41 @@ def _built_path(data: DataDir, site: str, month: int) -> tuple[Path, dict[str, o
     )
 
 
-def _tile_arrays(data: DataDir, site: str, month: int, min_nm: float | None, max_nm: float | None
-                 ) -> list[tuple[LogGrid, Mapping[str, NDArray[np.generic]], JSONObject]]:
+#: one stored product's grid, memory-mapped arrays and metadata
+_Part = tuple[LogGrid, Mapping[str, NDArray[np.generic]], JSONObject]
+
+
+def _read_tau(parts: list[_Part], grid: LogGrid, dtype: type[np.float32] | type[np.float64]
+              ) -> dict[str, NDArray[np.float64]]:
+    """Each species' optical depth over ``grid`` from ``parts`` (in wavelength order), each sample
+    from the first part that holds it, sliced first (only ``grid`` is read), clipped at zero and
+    cast to ``dtype``.
+
+    The clip removes the synthesis' FFT round-off (|tau| < 1e-9 of a chunk's largest optical
+    depth); it is exact in the stored precision, so clipping before the cast is the same.
+    """
+    tau: dict[str, NDArray[np.float64]] = {}
+    with small_pages():  # a site's 12 months are read in a row: no huge-page compaction stalls
+        for s in SPECIES:
+            pieces: list[NDArray[np.generic]] = []
+            pos = grid.start
+            for g, arrays, _ in parts:
+                a0, a1 = max(pos, g.start), min(grid.stop, g.stop)
+                if a1 > a0:
+                    src = arrays[f"tau_{s}"]
+                    pieces.append(np.maximum(src[a0 - g.start:a1 - g.start], 0.0, dtype=src.dtype))
+                    pos = a1
+            joined = (pieces[0] if len(pieces) == 1 else np.concatenate(pieces)).astype(dtype, copy=False)
+            joined.setflags(write=False)
+            tau[s] = cast("NDArray[np.float64]", joined)  # or float32: the dtype asked for
+    return tau
+
+
+def _tile_arrays(data: DataDir, site: str, month: int, min_nm: float, max_nm: float) -> list[_Part]:
     """The built tiles of a site-month over ``[min_nm, max_nm]`` (:mod:`engine.atmosphere.windows`),
     each its grid, memory-mapped arrays and metadata, in wavelength order."""
-    if min_nm is None or max_nm is None:
-        raise ValueError(f"site {site!r} is built in tiles on demand: give min_nm and max_nm to read it")
-    out = []
-    for lo, hi in tiles(float(min_nm), float(max_nm)):
+    out: list[_Part] = []
+    for lo, hi in tiles(min_nm, max_nm):
         product = resolve_product(window_product(site, month, lo, hi), data)
         if product_status(product, data)["state"] != "built":
             raise ProductError(product.id, f"is not built in {data.root}; it is built when a simulation "
@@ -129,13 +156,15 @@ def _load_tiles(data: DataDir, site: str, month: int, min_nm: float | None, max_
                 dtype: type[np.float32] | type[np.float64]) -> TelluricState:
     """A tiled site-month over ``[min_nm, max_nm]``: its tiles joined, each sample from the first
     tile that holds it (adjacent tiles share their edge samples on the native lattice)."""
-    parts = _tile_arrays(data, site, month, min_nm, max_nm)
+    if min_nm is None or max_nm is None:
+        raise ValueError(f"site {site!r} is built in tiles on demand: give min_nm and max_nm to read it")
+    lo, hi = float(min_nm), float(max_nm)
+    parts = _tile_arrays(data, site, month, lo, hi)
     step = parts[0][0].step
     for (a, _, _), (b, _, _) in itertools.pairwise(parts):
         if b.step != step or b.start > a.stop:
             raise GridError("telluric tiles do not join on one grid", min_nm=a.max_nm, max_nm=b.min_nm)
     union = LogGrid(parts[0][0].start, parts[-1][0].stop - parts[0][0].start, step)
-    lo, hi = float(min_nm), float(max_nm)  # type: ignore[arg-type]  # checked by _tile_arrays
     if not union.contains(lo, hi):
         raise GridError("requested range lies outside the site's tiles", min_nm=lo, max_nm=hi,
                         built_min_nm=union.min_nm, built_max_nm=union.max_nm)
@@ -144,21 +173,7 @@ def _load_tiles(data: DataDir, site: str, month: int, min_nm: float | None, max_
     if len(refs) != 1:
         raise ProductError(f"tellurics/{get_site(site).slug}/{month:02d}",
                            f"tiles with different reference PWV {sorted(refs)}; rebuild them")
-    tau: dict[str, NDArray[np.float64]] = {}
-    with small_pages():
-        for s in SPECIES:
-            pieces: list[NDArray[np.generic]] = []
-            pos = grid.start
-            for g, arrays, _ in parts:
-                a0, a1 = max(pos, g.start), min(grid.stop, g.stop)
-                if a1 > a0:
-                    src = arrays[f"tau_{s}"]
-                    # clip the synthesis' FFT round-off at zero, as for a whole product (load_telluric_state)
-                    pieces.append(np.maximum(src[a0 - g.start:a1 - g.start], 0.0, dtype=src.dtype))
-                    pos = a1
-            joined = np.concatenate(pieces).astype(dtype, copy=False)
-            joined.setflags(write=False)
-            tau[s] = cast("NDArray[np.float64]", joined)  # or float32: the dtype asked for
+    tau = _read_tau(parts, grid, dtype)
     stored = cast(TelluricStateMeta, parts[0][2])
     return TelluricState(site, int(month), grid, MappingProxyType(tau), refs.pop(), stored)
 
@@ -206,17 +221,7 @@ def load_telluric_state(
                 built_max_nm=full.max_nm,
             )
         grid = full.sub(lo, hi)
-    sl = full.slice_of(grid)
-    tau = {}
-    with small_pages():  # a site's 12 months are read in a row: no huge-page compaction stalls
-        for s in SPECIES:
-            # slice first (only the requested range in float64); clip the FFT round-off of the
-            # synthesis (|tau| < 1e-9 of a chunk's largest optical depth) at zero
-            # (the clip is exact in the stored precision, so clipping before the cast is the same)
-            src = arrays[f"tau_{s}"]
-            a = np.maximum(src[sl], 0.0, dtype=src.dtype).astype(dtype, copy=False)
-            a.setflags(write=False)
-            tau[s] = a
+    tau = _read_tau([(full, arrays, meta)], grid, dtype)
     stored = cast(TelluricStateMeta, meta)  # what build_telluric_state stored
     return TelluricState(site, int(month), grid, MappingProxyType(tau), float(stored["pwv_ref_mm"]), stored)
 
