@@ -33,7 +33,6 @@ import json
 import math
 from collections.abc import Callable
 from concurrent.futures import Executor
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +45,9 @@ from engine.stars.spectrum import StellarSpectrum, finalise
 from engine.stars.synthesis import SYNTHESIS_VERSION, SynthesisSettings, SyntheticSpectrum, synthesize
 
 __all__ = [
+    "ONDEMAND_ACCRT",
     "ONDEMAND_NORMALISATION",
+    "ONDEMAND_TRANSFER_OVERSAMPLING",
     "built_stars",
     "is_on_demand",
     "is_synthesised",
@@ -72,9 +73,24 @@ def is_on_demand(star_id: str) -> bool:
     return star_id not in BUILT_PRESETS
 
 
+#: the radiative transfer of an on-demand star: on a fixed grid twice as fine as the
+#: synthesis grid (:attr:`~engine.stars.synthesis.SynthesisSettings.transfer_oversampling`)
+ONDEMAND_TRANSFER_OVERSAMPLING = 2
+#: SME's line screening of an on-demand star (:attr:`~engine.stars.synthesis.SynthesisSettings.accrt`)
+ONDEMAND_ACCRT = 1e-3
+
+
 def ondemand_settings(preset: StarPreset) -> SynthesisSettings:
-    """The synthesis settings of an on-demand star: the defaults, every line list."""
-    return SynthesisSettings()
+    """The synthesis settings of an on-demand star: every line list, the fixed transfer grid.
+
+    The transfer on a fixed grid twice as fine as the synthesis grid, with lines screened
+    at 1e-3 of the continuum opacity.  Against the transfer on a 4x grid with SME's
+    default screening (1e-4), its largest difference is below the built presets'
+    adaptive grid's (M4V: 0.4-2.7e-3 against 0.7-18e-3 in normalised flux) and its RV
+    information within 0.22 % (adaptive: 0.51 %), at 1.6-5.9 times less cost (docs/stars.md,
+    "Radiative transfer of on-demand stars"; ``tests/engine/stars/test_transfer_grid.py``).
+    """
+    return SynthesisSettings(transfer_oversampling=ONDEMAND_TRANSFER_OVERSAMPLING, accrt=ONDEMAND_ACCRT)
 
 
 def _pins() -> dict[str, str]:
@@ -90,7 +106,7 @@ def recipe_checksum(preset: StarPreset) -> str:
     blob = json.dumps({
         "teff": round(preset.teff_k, 1), "logg": round(preset.logg, 3), "mh": round(preset.mh, 3) + 0.0,
         "vsini_km_s": round(preset.vsini_km_s, 3), "limb_darkening": preset.limb_darkening,
-        "settings": asdict(ondemand_settings(preset)), "pins": _pins(),
+        "settings": ondemand_settings(preset).record(), "pins": _pins(),
         "synthesis_version": SYNTHESIS_VERSION, "normalisation": ONDEMAND_NORMALISATION,
     }, sort_keys=True)
     return "synthesis:" + hashlib.sha256(blob.encode()).hexdigest()[:24]
@@ -117,12 +133,14 @@ def synthesis_range_nm(min_nm: float, max_nm: float,
 
 def synthesize_segments(data: DataDir, preset: StarPreset, min_nm: float, max_nm: float, *,
                         workers: int = 2, progress: Progress | None = None,
-                        pool: Executor | None = None) -> SyntheticSpectrum:
+                        pool: Executor | None = None,
+                        settings: SynthesisSettings | None = None) -> SyntheticSpectrum:
     """The synthesis of ``preset`` over ``[min_nm, max_nm]`` (plus margins), missing segments first.
 
     Progress reads ``star: segment i/n``.  Writes ``star.json`` (the parameters) next to
     the segments.  The segments run in ``workers`` local processes, or on ``pool`` (a
-    Dask cluster's executor, one task each) when given.
+    Dask cluster's executor, one task each) when given.  ``settings`` replaces
+    :func:`ondemand_settings` (for comparisons: the star's key does not follow it).
 
     Raises
     ------
@@ -131,7 +149,7 @@ def synthesize_segments(data: DataDir, preset: StarPreset, min_nm: float, max_nm
     engine.stars.marcs.MarcsGridError
         The MARCS grid cannot bracket the parameters.
     """
-    settings = ondemand_settings(preset)
+    settings = settings or ondemand_settings(preset)
     lo, hi = synthesis_range_nm(min_nm, max_nm, settings)
 
     def tell(fraction: float, message: str) -> None:
@@ -170,7 +188,7 @@ def _write_manifest(folder: Path, preset: StarPreset, settings: SynthesisSetting
     if path.exists():
         return
     body = {"teff_k": preset.teff_k, "logg": preset.logg, "m_h": preset.mh,
-            "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()},
+            "settings": settings.record(),
             "pins": _pins(), "synthesis_version": SYNTHESIS_VERSION}
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(body, sort_keys=True))

@@ -72,6 +72,8 @@ class SynthesisParams(TypedDict, total=False):
     tio_mode: str
     abundance_pattern: str
     line_files: Sequence[str]
+    transfer_oversampling: int
+    accrt: float | None
 
 
 class ContinuumParams(TypedDict):

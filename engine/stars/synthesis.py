@@ -46,7 +46,7 @@ import math
 import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -54,6 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from engine.grid import LogGrid
+from engine.jsontypes import JSONValue
 from engine.stars.linemake import LIST_FILES, LineArrays, read_linemake
 from engine.stars.marcs import MarcsGrid, MarcsModel, interpolate_model
 
@@ -74,6 +75,7 @@ __all__ = [
     "sme_available",
     "synthesize",
     "synthesize_segment",
+    "transfer_grid",
 ]
 
 Progress = Callable[[float, str], None]
@@ -121,6 +123,18 @@ class SynthesisSettings:
         SME solar pattern name, scaled by [M/H] (``grevesse2007``, as in MARCS).
     line_files : tuple of str
         linemake lists to use.
+    transfer_oversampling : int
+        0: SME solves the transfer on its own adaptive wavelength grid (refined until
+        linear interpolation reaches SME's ``accwi``) and the result is interpolated
+        onto the synthesis grid.  N >= 1: the transfer is solved on a fixed grid N times
+        finer than ``synth_step`` and every N-th sample is kept, so each output sample
+        is a solution of the transfer equation and no interpolation of SME's stands
+        between them (N = 2 is what the on-demand stars use: see docs/stars.md).
+        Omitted from the record (and the cache key) when 0.
+    accrt : float or None
+        SME's line-screening threshold: a line's opacity is computed only where it
+        exceeds ``accrt`` times the continuum opacity (its range; Valenti & Piskunov
+        1996).  None keeps pysme's default (1e-4) and is omitted from the record.
     """
 
     synth_step: float = 2e-6
@@ -130,6 +144,22 @@ class SynthesisSettings:
     tio_mode: str = "renormalise"
     abundance_pattern: str = "grevesse2007"
     line_files: tuple[str, ...] = LIST_FILES
+    transfer_oversampling: int = 0
+    accrt: float | None = None
+
+    def record(self) -> dict[str, JSONValue]:
+        """The settings as JSON (tuples as lists), the cache key's and the metadata's form.
+
+        A setting added after the built presets (:data:`_RECORDED_WHEN_SET`) is left out
+        at its default value, so those presets' keys and records are unchanged by it.
+        """
+        out: dict[str, JSONValue] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in _RECORDED_WHEN_SET and value == f.default:
+                continue
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+        return out
 
     @classmethod
     def from_params(cls, params: SynthesisParams) -> SynthesisSettings:
@@ -148,6 +178,7 @@ class SynthesisSettings:
             raise ValueError(f"unknown synthesis settings {unknown}; valid names are {names}")
         d = cls()
         vmicro = params.get("vmicro_km_s", d.vmicro_km_s)
+        accrt = params.get("accrt", d.accrt)
         return cls(
             synth_step=float(params.get("synth_step", d.synth_step)),
             segment_ln_width=float(params.get("segment_ln_width", d.segment_ln_width)),
@@ -156,7 +187,13 @@ class SynthesisSettings:
             tio_mode=str(params.get("tio_mode", d.tio_mode)),
             abundance_pattern=str(params.get("abundance_pattern", d.abundance_pattern)),
             line_files=tuple(str(f) for f in params.get("line_files", d.line_files)),
+            transfer_oversampling=int(params.get("transfer_oversampling", d.transfer_oversampling)),
+            accrt=None if accrt is None else float(accrt),
         )
+
+
+#: settings left out of :meth:`SynthesisSettings.record` at their defaults
+_RECORDED_WHEN_SET = frozenset({"transfer_oversampling", "accrt"})
 
 
 @dataclass(frozen=True)
@@ -198,7 +235,7 @@ def _cache_key(model: MarcsModel, settings: SynthesisSettings, pins: dict[str, s
     blob = json.dumps(
         {
             "teff": round(model.teff, 1), "logg": round(model.logg, 3), "mh": round(model.mh, 3),
-            "settings": asdict(settings), "pins": pins, "version": SYNTHESIS_VERSION,
+            "settings": settings.record(), "pins": pins, "version": SYNTHESIS_VERSION,
         },
         sort_keys=True,
     )
@@ -273,6 +310,8 @@ def synthesize_segment(
     sme = SME_Structure()
     sme.teff, sme.logg, sme.monh = model.teff, model.logg, model.mh
     sme.vmic, sme.vmac, sme.vsini = vmic, 0.0, 0.0
+    if settings.accrt is not None:
+        sme.accrt = settings.accrt
     sme.abund = Abund(monh=model.mh, pattern=settings.abundance_pattern)
     sme.atmo = Atmosphere(
         teff=model.teff, logg=model.logg, monh=model.mh, vturb=vmic, method="embedded",
@@ -294,15 +333,35 @@ def synthesize_segment(
         "gamqst": np.zeros(n), "gamvw": lines.gamvw,
     })
     sme.linelist = LineList(frame, lineformat="short", medium="vac")
-    sme.wave = [wave_nm * 10.0]
+    over = settings.transfer_oversampling
+    wave = wave_nm if over < 1 else transfer_grid(wave_nm, over)
+    sme.wave = [wave * 10.0]
+    if over >= 1:  # SME's transfer on these very wavelengths (no adaptive grid)
+        sme.wint = [wave * 10.0]
     sme.normalize_by_continuum = False
     synth = _Capture()
     with contextlib.redirect_stdout(io.StringIO()):
         sme = synth.synthesize_spectrum(sme)
-    flux = np.asarray(sme.synth[0], dtype=np.float64)
+    flux = np.asarray(sme.synth[0], dtype=np.float64)[:: max(1, over)]
     wgrid, cint = captured[-1]
     cont = np.interp(wave_nm * 10.0, wgrid, cint)
     return flux, cont
+
+
+def transfer_grid(wave_nm: NDArray[np.float64], oversampling: int) -> NDArray[np.float64]:
+    """The fixed transfer grid of :attr:`SynthesisSettings.transfer_oversampling`.
+
+    ``oversampling - 1`` wavelengths equally spaced in ln(lambda) between each pair of
+    ``wave_nm`` (itself equally spaced in ln(lambda)), whose own values are kept exactly
+    at every ``oversampling``-th sample.
+    """
+    ln = np.log(np.asarray(wave_nm, dtype=np.float64))
+    if oversampling <= 1 or ln.size < 2:
+        return np.asarray(wave_nm, dtype=np.float64)
+    fine = np.linspace(ln[0], ln[-1], (ln.size - 1) * oversampling + 1)
+    out = np.exp(fine)
+    out[::oversampling] = wave_nm
+    return out
 
 
 @dataclass(frozen=True)
@@ -438,7 +497,7 @@ def synthesize(
     meta = {
         "teff": teff, "logg": logg, "mh": mh, "cache_key": key, "n_segments": len(segments),
         "atmosphere": model.name, "atmosphere_sources": list(model.sources),
-        "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(settings).items()},
+        "settings": settings.record(),
         "code": "SME (pysme-astro), LTE", "missing": "hydrogen lines; 48TiO (proxied, see linemake)",
     }
     return SyntheticSpectrum(grid=grid, flux=np.concatenate(flux_parts),
