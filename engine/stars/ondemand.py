@@ -85,9 +85,9 @@ def ondemand_settings(preset: StarPreset) -> SynthesisSettings:
 
     The transfer on a fixed grid twice as fine as the synthesis grid, with lines screened
     at 1e-3 of the continuum opacity.  Against the transfer on a 4x grid with SME's
-    default screening (1e-4), its largest difference is below the built presets'
-    adaptive grid's (M4V: 0.4-2.7e-3 against 0.7-18e-3 in normalised flux) and its RV
-    information within 0.22 % (adaptive: 0.51 %), at 1.6-5.9 times less cost (docs/stars.md,
+    default screening (1e-4) it is as accurate as the built presets' adaptive grid (M4V,
+    largest difference in normalised flux 0.4-2.7e-3 against 0.7-18e-3, RV information
+    within 0.22 % against 0.51 %), at 1.6-5.9 times less cost (docs/stars.md,
     "Radiative transfer of on-demand stars"; ``tests/engine/stars/test_transfer_grid.py``).
     """
     return SynthesisSettings(transfer_oversampling=ONDEMAND_TRANSFER_OVERSAMPLING, accrt=ONDEMAND_ACCRT)
