@@ -153,6 +153,9 @@ ANCHORS: tuple[PhotonAnchor, ...] = tuple(_btsettl_anchor(s, b) for s in _MATCH 
 
 #: the fraction within which an engine figure is reported "within 30 %" of the anchor
 NEAR_FRACTION = 0.30
+_M_OPTICAL = ("the M2V's optical gaps at [M/H] = 0: no 48TiO line pattern, no VO/CaH/CrH/ZrO in the pinned "
+              "lists ({fit:.2f}x with the presets' pseudo-continuum; SME's continuum, the on-demand "
+              "normalisation, adds {norm:.2f}x, measured)")
 #: measured, documented causes of the bands that differ from the anchor by more than 30 %
 #: (docs/fidelity.md, "What differs, and why", where each figure is measured)
 KNOWN_DIFFERENCES: Mapping[tuple[str, str], str] = {
@@ -167,6 +170,15 @@ KNOWN_DIFFERENCES: Mapping[tuple[str, str], str] = {
     ("G2V", "K"): "weak high-excitation atomic lines missing from linemake (50 % of the solar K-band lines "
                   "shallower than 1 % in the product, measured); BT-Settl's solar K disagrees with Beatty "
                   "& Gaudi's M/G ratio, which brackets the engine",
+    # the on-demand M dwarfs ([M/H] = 0): the same line-list gaps as M2V's V-I, and SME's continuum
+    # (their normalisation) on top; "x with the pseudo-continuum" is the same synthesis normalised
+    # by the presets' fit, measured over 349-2506 nm (docs/fidelity.md)
+    ("M0V", "V"): _M_OPTICAL.format(fit=1.45, norm=1.02),
+    ("M0V", "R"): _M_OPTICAL.format(fit=1.72, norm=1.02),
+    ("M4V", "B"): _M_OPTICAL.format(fit=1.53, norm=1.08),
+    ("M4V", "V"): _M_OPTICAL.format(fit=1.71, norm=1.12),
+    ("M4V", "R"): _M_OPTICAL.format(fit=1.82, norm=1.10),
+    ("M4V", "I"): _M_OPTICAL.format(fit=1.52, norm=1.01),
 }
 
 

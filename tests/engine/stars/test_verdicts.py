@@ -15,6 +15,9 @@ def test_verdicts_follow_the_anchor_and_never_widen_the_spread() -> None:
     assert verdict(a, a.sigma_m_s * (1 + NEAR_FRACTION) * 1.001)[0] == "fail"  # G2V V: no documented cause
     status, says = verdict(anchor("G2V", "K"), 6.094)  # the engine's G2V K (docs/fidelity.md)
     assert status == "differs" and says.startswith("differs: engine / anchor 2.15") and "linemake" in says
+    status, says = verdict(anchor("M4V", "R"), 0.701)  # the on-demand M4V's R (docs/fidelity.md)
+    assert status == "differs" and "1.82x with the presets' pseudo-continuum" in says and "adds 1.10x" in says
+    assert verdict(anchor("K0V", "K"), 3.100)[0] == "fail"  # measured, not explained: no cause is written
 
 
 @pytest.mark.parametrize("key", sorted(KNOWN_DIFFERENCES))
