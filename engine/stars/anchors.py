@@ -170,7 +170,7 @@ KNOWN_DIFFERENCES: Mapping[tuple[str, str], str] = {
     ("G2V", "K"): "weak high-excitation atomic lines missing from linemake (50 % of the solar K-band lines "
                   "shallower than 1 % in the product, measured); BT-Settl's solar K disagrees with Beatty "
                   "& Gaudi's M/G ratio, which brackets the engine",
-    # the on-demand M dwarfs ([M/H] = 0): the same line-list gaps as M2V's V-I, and SME's continuum
+    # the on-demand K7 and M dwarfs ([M/H] = 0): the same line-list gaps as M2V's V-I, and SME's continuum
     # (their normalisation) on top; "x with the pseudo-continuum" is the same synthesis normalised
     # by the presets' fit, measured over 349-2506 nm (docs/fidelity.md)
     ("M0V", "V"): _M_OPTICAL.format(fit=1.45, norm=1.02),
@@ -179,6 +179,13 @@ KNOWN_DIFFERENCES: Mapping[tuple[str, str], str] = {
     ("M4V", "V"): _M_OPTICAL.format(fit=1.71, norm=1.12),
     ("M4V", "R"): _M_OPTICAL.format(fit=1.82, norm=1.10),
     ("M4V", "I"): _M_OPTICAL.format(fit=1.52, norm=1.01),
+    ("K7V", "V"): _M_OPTICAL.format(fit=1.49, norm=1.01),  # TiO bands begin at K7
+    ("K7V", "R"): _M_OPTICAL.format(fit=1.34, norm=1.01),
+    ("M5V", "B"): _M_OPTICAL.format(fit=1.70, norm=1.15),
+    ("M5V", "V"): _M_OPTICAL.format(fit=1.80, norm=1.20),
+    ("M5V", "R"): _M_OPTICAL.format(fit=1.94, norm=1.16),
+    ("M5V", "I"): _M_OPTICAL.format(fit=1.52, norm=1.02),
+    ("M5V", "Z"): _M_OPTICAL.format(fit=1.30, norm=1.02),
 }
 
 
