@@ -156,6 +156,18 @@ NEAR_FRACTION = 0.30
 _M_OPTICAL = ("the M2V's optical gaps at [M/H] = 0: no 48TiO line pattern, no VO/CaH/CrH/ZrO in the pinned "
               "lists ({fit:.2f}x with the presets' pseudo-continuum; SME's continuum, the on-demand "
               "normalisation, adds {norm:.2f}x, measured)")
+#: the on-demand K7 and M dwarfs ([M/H] = 0; TiO bands begin at K7): the M2V's line-list gaps, and
+#: SME's continuum (their normalisation) on top.  (engine / anchor with the presets' pseudo-continuum
+#: fit, the factor SME's continuum adds), both measured on the same synthesis over 349-2506 nm
+#: (docs/fidelity.md, item 5)
+_TIO_BANDS_MEASURED: Mapping[tuple[str, str], tuple[float, float]] = {
+    ("K7V", "V"): (1.49, 1.01), ("K7V", "R"): (1.34, 1.01),
+    ("M0V", "V"): (1.45, 1.02), ("M0V", "R"): (1.72, 1.02),
+    ("M4V", "B"): (1.53, 1.08), ("M4V", "V"): (1.71, 1.12),
+    ("M4V", "R"): (1.82, 1.10), ("M4V", "I"): (1.52, 1.01),
+    ("M5V", "B"): (1.70, 1.15), ("M5V", "V"): (1.80, 1.20), ("M5V", "R"): (1.94, 1.16),
+    ("M5V", "I"): (1.52, 1.02), ("M5V", "Z"): (1.30, 1.02),
+}
 #: measured, documented causes of the bands that differ from the anchor by more than 30 %
 #: (docs/fidelity.md, "What differs, and why", where each figure is measured)
 KNOWN_DIFFERENCES: Mapping[tuple[str, str], str] = {
@@ -170,22 +182,7 @@ KNOWN_DIFFERENCES: Mapping[tuple[str, str], str] = {
     ("G2V", "K"): "weak high-excitation atomic lines missing from linemake (50 % of the solar K-band lines "
                   "shallower than 1 % in the product, measured); BT-Settl's solar K disagrees with Beatty "
                   "& Gaudi's M/G ratio, which brackets the engine",
-    # the on-demand K7 and M dwarfs ([M/H] = 0): the same line-list gaps as M2V's V-I, and SME's continuum
-    # (their normalisation) on top; "x with the pseudo-continuum" is the same synthesis normalised
-    # by the presets' fit, measured over 349-2506 nm (docs/fidelity.md)
-    ("M0V", "V"): _M_OPTICAL.format(fit=1.45, norm=1.02),
-    ("M0V", "R"): _M_OPTICAL.format(fit=1.72, norm=1.02),
-    ("M4V", "B"): _M_OPTICAL.format(fit=1.53, norm=1.08),
-    ("M4V", "V"): _M_OPTICAL.format(fit=1.71, norm=1.12),
-    ("M4V", "R"): _M_OPTICAL.format(fit=1.82, norm=1.10),
-    ("M4V", "I"): _M_OPTICAL.format(fit=1.52, norm=1.01),
-    ("K7V", "V"): _M_OPTICAL.format(fit=1.49, norm=1.01),  # TiO bands begin at K7
-    ("K7V", "R"): _M_OPTICAL.format(fit=1.34, norm=1.01),
-    ("M5V", "B"): _M_OPTICAL.format(fit=1.70, norm=1.15),
-    ("M5V", "V"): _M_OPTICAL.format(fit=1.80, norm=1.20),
-    ("M5V", "R"): _M_OPTICAL.format(fit=1.94, norm=1.16),
-    ("M5V", "I"): _M_OPTICAL.format(fit=1.52, norm=1.02),
-    ("M5V", "Z"): _M_OPTICAL.format(fit=1.30, norm=1.02),
+    **{key: _M_OPTICAL.format(fit=fit, norm=norm) for key, (fit, norm) in _TIO_BANDS_MEASURED.items()},
 }
 
 
