@@ -127,10 +127,11 @@ class SynthesisSettings:
         0: SME solves the transfer on its own adaptive wavelength grid (refined until
         linear interpolation reaches SME's ``accwi``) and the result is interpolated
         onto the synthesis grid.  N >= 1: the transfer is solved on a fixed grid N times
-        finer than ``synth_step`` and every N-th sample is kept, so each output sample
-        is a solution of the transfer equation and no interpolation of SME's stands
-        between them (N = 2 is what the on-demand stars use: see docs/stars.md).
-        Omitted from the record (and the cache key) when 0.
+        finer than ``synth_step`` (:func:`transfer_grid`) and every N-th sample is kept;
+        pysme's disk integration still averages each point of that grid over its own
+        width, so N = 1 would smooth the lines by a whole sample (N = 2 is what the
+        on-demand stars use: docs/stars.md).  Omitted from the record (and the cache
+        key) when 0.
     accrt : float or None
         SME's line-screening threshold: a line's opacity is computed only where it
         exceeds ``accrt`` times the continuum opacity (its range; Valenti & Piskunov
