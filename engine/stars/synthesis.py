@@ -335,7 +335,7 @@ def synthesize_segment(
     })
     sme.linelist = LineList(frame, lineformat="short", medium="vac")
     over = settings.transfer_oversampling
-    wave = wave_nm if over < 1 else transfer_grid(wave_nm, over)
+    wave = transfer_grid(wave_nm, over)
     sme.wave = [wave * 10.0]
     if over >= 1:  # SME's transfer on these very wavelengths (no adaptive grid)
         sme.wint = [wave * 10.0]

@@ -56,16 +56,22 @@ def test_the_built_presets_keys_do_not_see_the_setting_at_its_default() -> None:
     assert SynthesisSettings.from_params(screened.record()) == screened  # type: ignore[arg-type]
 
 
-def test_on_demand_stars_use_the_fixed_grid_and_their_recipe_says_so() -> None:
+def test_on_demand_stars_use_the_fixed_grid_and_their_recipe_says_so(monkeypatch: pytest.MonkeyPatch) -> None:
+    import engine.stars.ondemand as ondemand
+
     k5 = STARS["K5V"]
     assert ondemand_settings(k5).transfer_oversampling == ONDEMAND_TRANSFER_OVERSAMPLING == 2
     assert ondemand_settings(k5).accrt == ONDEMAND_ACCRT == 1e-3
     assert ondemand_settings(k5).record()["transfer_oversampling"] == 2
     assert ondemand_settings(k5).record()["accrt"] == 1e-3
-    # the on-demand star's content address follows the settings (a new recipe, new segments)
-    adaptive = dataclasses.replace(ondemand_settings(k5), transfer_oversampling=0)
-    assert adaptive.record() != ondemand_settings(k5).record()
-    assert recipe_checksum(k5).startswith("synthesis:")
+    # the on-demand star's content address follows each setting (a new recipe, new segments)
+    fixed = recipe_checksum(k5)
+    monkeypatch.setattr(ondemand, "ONDEMAND_ACCRT", None)
+    default_screening = recipe_checksum(k5)
+    monkeypatch.setattr(ondemand, "ONDEMAND_TRANSFER_OVERSAMPLING", 0)
+    adaptive = recipe_checksum(k5)
+    assert len({fixed, default_screening, adaptive}) == 3
+    assert ondemand_settings(k5) == SynthesisSettings()  # the presets' settings give the presets' record
 
 
 @pytest.mark.slow
